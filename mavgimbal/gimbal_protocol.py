@@ -299,7 +299,7 @@ class GimbalProtocol:
     # ------------------------------------------------------------ input
 
     def handle(self, msg: Any, now_s: float, link_name: str | None = None) -> list[Outgoing]:
-        mid = msg.id
+        mid = msg.get_msgId()
         if mid == 76:
             return self._on_command(msg, now_s, link_name, False)
         if mid == 75:
@@ -672,7 +672,7 @@ class GimbalProtocol:
     def _stream_request(self, msg: Any) -> _Request | None:
         flags = msg.flags
         frame = yaw_frame_from_flags(flags)
-        mid = msg.id
+        mid = msg.get_msgId()
         if mid == 282:
             q = msg.q
             pitch = yaw = None

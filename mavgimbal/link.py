@@ -930,7 +930,7 @@ class Link:
                 else:
                     c["bad_signature_rejected"] += 1
                     return False
-            elif signing.require_all or msg.id in SIGNED_ONLY_IDS:
+            elif signing.require_all or msg.get_msgId() in SIGNED_ONLY_IDS:
                 c["unsigned_rejected"] += 1
                 return False
         ident = self.identity
@@ -947,7 +947,7 @@ class Link:
                 c["reconnects"] += 1
                 log.info("%s: link back (%s)", self.name, self.transport.description)
         c["received"] += 1
-        mid = msg.id
+        mid = msg.get_msgId()
         # target filtering (§14 A7)
         tsys = getattr(msg, "target_system", 0)
         if tsys and tsys != ident.effective_system_id and ident.known:
@@ -996,7 +996,7 @@ class Link:
                                        "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE")
 
     def _on_attitude(self, msg: Any, now: float) -> None:
-        if msg.id == 31:
+        if msg.get_msgId() == 31:
             q = (msg.q1, msg.q2, msg.q3, msg.q4)
             if not all(math.isfinite(v) for v in q):
                 return
