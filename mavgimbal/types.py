@@ -87,6 +87,36 @@ class CarrierState:
     source: str  # the MAVLink message it came from
 
 
+@dataclass(frozen=True, slots=True)
+class VehiclePosition:
+    """The vehicle's global position (GLOBAL_POSITION_INT), as the autopilot reported it."""
+
+    t_s: float  # when it arrived, on the app's clock
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # above mean sea level
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Everything the gimbal knows of its autopilot, published by one owner (the vehicle module).
+
+    `attitude` and `position` are None while unknown or stale (one staleness rule, applied by the owner);
+    `system_id`/`component_id` are the autopilot's, 0 until one has been heard on the autopilot link.
+    """
+
+    t_s: float  # when this value was made, on the app's clock
+    system_id: int = 0
+    component_id: int = 0
+    link_name: str | None = None  # the link the autopilot speaks on
+    attitude: CarrierState | None = None
+    position: VehiclePosition | None = None
+
+    @property
+    def heading_rad(self) -> float | None:
+        return None if self.attitude is None else self.attitude.heading_rad
+
+
 # ---------------------------------------------------------------- protocol -> stabilizer
 
 
