@@ -25,8 +25,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mavgimbal.cmd_replay import PEERS, available_peers, estimate, replay_params  # noqa: E402
-from mavgimbal.estimator import ESTIMATORS, quats_to_pitch_roll  # noqa: E402
+from mavgimbal.estimation import ESTIMATORS, PEERS, quats_to_pitch_roll  # noqa: E402
+from mavgimbal.estimation.evaluate import available_peers, estimate  # noqa: E402
+from mavgimbal.estimation.evaluate import sensor_params as replay_params  # noqa: E402
 from mavgimbal.replay_io import inclination_rmse_deg, load  # noqa: E402
 from sitl.experiments import EXPERIMENTS, experiment, generate_imu  # noqa: E402
 

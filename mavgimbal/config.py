@@ -7,14 +7,14 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimator, gimbal_protocol, imu_adis, link, servo_output, stabilizer
+from mavgimbal import estimation, gimbal_protocol, imu_adis, link, servo_output, stabilizer
 from mavgimbal.schema import ConfigError, Key, Section, defaults, render_default, validate
 
 SCHEMA: Section = {
     "link": link.CONFIG,
     "imu": imu_adis.CONFIG,
     "stabilizer": stabilizer.CONFIG,
-    "estimator": estimator.CONFIG,
+    "estimator": estimation.CONFIG,
     "protocol": gimbal_protocol.CONFIG,
     "motors": {
         "backend": Key("ardupilot-servo", "where joint commands go on hardware: servo outputs through the "

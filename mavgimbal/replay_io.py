@@ -57,17 +57,22 @@ def load_broad(path: str | Path) -> Recording:
                           "(pip install 'mavgimbal[bench]')") from exc
     try:
         d = sio.loadmat(str(path), squeeze_me=True)
-    except (OSError, ValueError, NotImplementedError) as exc:
-        raise ReplayError(f"{path}: cannot read as a MATLAB v5 file ({exc})") from exc
+    except Exception as exc:  # a corrupt file fails deep inside the reader, with any exception type
+        raise ReplayError(f"{path}: cannot read as a MATLAB v5 file ({type(exc).__name__}: {exc})") from exc
     missing = [k for k in ("imu_gyr", "imu_acc", "sampling_rate") if k not in d]
     if missing:
         raise ReplayError(f"{path}: not a BROAD trial (missing {', '.join(missing)})")
-    gyr = np.ascontiguousarray(d["imu_gyr"], dtype=float)
-    acc = np.ascontiguousarray(d["imu_acc"], dtype=float)
-    rate = float(d["sampling_rate"])
-    n = len(gyr)
-    q = np.ascontiguousarray(d["opt_quat"], dtype=float) if "opt_quat" in d else None
-    mov = np.asarray(d["movement"], dtype=bool) if "movement" in d else np.ones(n, bool)
+    try:
+        gyr = np.ascontiguousarray(d["imu_gyr"], dtype=float).reshape(-1, 3)
+        acc = np.ascontiguousarray(d["imu_acc"], dtype=float).reshape(-1, 3)
+        rate = float(d["sampling_rate"])
+        n = len(gyr)
+        q = np.ascontiguousarray(d["opt_quat"], dtype=float).reshape(n, 4) if "opt_quat" in d else None
+        mov = np.asarray(d["movement"], dtype=bool).reshape(n) if "movement" in d else np.ones(n, bool)
+    except (TypeError, ValueError) as exc:
+        raise ReplayError(f"{path}: not a BROAD trial (a field has the wrong shape or type: {exc})") from exc
+    if len(acc) != n or n < 2 or not 0.0 < rate < 1e6:
+        raise ReplayError(f"{path}: not a BROAD trial ({n} gyro, {len(acc)} accelerometer samples at {rate} Hz)")
     return Recording(Path(path).stem, gyr, acc, np.full(n, 1.0 / rate), rate, q, True, mov)
 
 

@@ -2,11 +2,10 @@
 
 One `update` per IMU sample (819.2 Hz):
 
-1. **Estimator**: the pitch frame's roll and pitch over the horizon, drift-compensated by the
-   accelerometer, and the bias-corrected gyro rate. Default `mahony` (`GravityMahonyEstimator` below);
-   `tilt`, `paper`, `kalman` select issue 4's estimators (`mavgimbal.estimator.make_estimator`), `gyro`
-   plain gyro integration. The default is the Mahony filter because in this closed loop (IMU on a lever
-   arm, 819.2 Hz) it gave the lower LOS error at ~1/6 of the cost (bench/bench_stabilizer.py compares).
+1. **Estimator** (`mavgimbal.estimation`, named by `stabilizer.estimator`, its section
+   `estimator.<name>`): the pitch frame's roll and pitch over the horizon, drift-compensated by the
+   accelerometer, and the bias-corrected gyro rate. The default is `estimation.DEFAULT`; `gyro` is
+   plain gyro integration, kept for comparison (bench/bench_closed_loop.py compares them all).
 2. **Carrier fusion**: the autopilot's attitude and body rates (`CarrierState`, from
    AUTOPILOT_STATE_FOR_GIMBAL_DEVICE or ATTITUDE, whichever the link has) are time-aligned: the link
    puts each message's own timestamp on our clock (`t_s`), and the stabilizer extrapolates rates and
@@ -45,15 +44,14 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
-from mavgimbal import kinematics, setpoints
-from mavgimbal.estimator import ESTIMATORS, make_estimator
+from mavgimbal import estimation, kinematics, setpoints
+from mavgimbal.estimation import AttitudeEstimator
 from mavgimbal.kinematics import inv_cos_limited
 from mavgimbal.motors import MotorCommand, MotorState
 from mavgimbal.rotations import mul_vec, quat_to_matrix, rot_x, rot_y, wrap_pi
 from mavgimbal.schema import ConfigError, Key, Section
 from mavgimbal.setpoints import SetpointShaper, ShaperParams
 from mavgimbal.types import (
-    GRAVITY_M_S2,
     CarrierState,
     GimbalDeviceError,
     GimbalSetpoint,
@@ -80,18 +78,10 @@ CONFIG: Section = {
     "carrier_timeout_s": Key(0.5, "autopilot data older than this is not used (feedforward off, no earth yaw)",
                              float, min=0.05, max=10.0),
     "feedforward": Key(True, "use the autopilot's carrier rates as feedforward (eq. 15-16)"),
-    "estimator": Key("mahony", "attitude source: tilt, paper, kalman = the estimators of mavgimbal.estimator "
-                     "(section estimator.<kind>); mahony = the stabilizer's own gravity-vector filter (the "
-                     "estimator_* keys); gyro = gyro integration only (no drift compensation; for comparison)",
-                     str, choices=("tilt", "paper", "kalman", "mahony", "gyro")),
-    "estimator_kp_per_s": Key(1.2, "mahony estimator: accelerometer correction gain", float, min=0.0, max=100.0),
-    "estimator_ki_per_s2": Key(0.36, "mahony estimator: gyro bias estimation gain", float, min=0.0, max=100.0),
-    "estimator_startup_s": Key(5.0, "mahony estimator: start-up time over which the gains ramp down from 10x "
-                               "(kp) and 100x (ki)",
-                               float, min=0.0, max=60.0),
-    "accel_gate_m_s2": Key(2.0, "accelerometer used only while | |a| - g | (low-passed 50 ms) is below this "
-                           "(paper §3 threshold)",
-                           float, min=0.01, max=20.0),
+    "estimator": Key(estimation.DEFAULT, "attitude estimator (mavgimbal.estimation; its parameters are the "
+                     "section estimator.<name>): " + ", ".join(estimation.ESTIMATORS) + "; gyro = gyro "
+                     "integration only (no drift compensation; for comparison)",
+                     str, choices=tuple(estimation.ESTIMATORS)),
     "imu_lever_arm_m": Key([0.04, 0.0, 0.07], "IMU position from the carrier's rotation centre, carrier FRD "
                            "axes (m): its acceleration is removed from the accelerometer while the autopilot's "
                            "rates are fresh", list),
@@ -112,11 +102,7 @@ class StabilizerParams:
     control_divisor: int = 1
     carrier_timeout_s: float = 0.5
     feedforward: bool = True
-    estimator: str = "mahony"
-    estimator_kp_per_s: float = 1.2
-    estimator_ki_per_s2: float = 0.36
-    estimator_startup_s: float = 5.0
-    accel_gate_m_s2: float = 2.0
+    estimator: str = estimation.DEFAULT
     imu_lever_arm_m: tuple[float, float, float] | list[float] = (0.04, 0.0, 0.07)
     pitch_min_deg: float = -90.0
     pitch_max_deg: float = 30.0
@@ -143,152 +129,14 @@ class StabilizerParams:
 assert {f.name for f in fields(StabilizerParams)} == set(CONFIG), "StabilizerParams and CONFIG out of step"
 
 
-# ================================================================ estimator
-
-
-class GravityMahonyEstimator:
-    """Pitch-frame tilt (roll, pitch over the horizon) from the gyro, drift-compensated by the accelerometer.
-
-    The state is the "up" direction in sensor axes, u (what a resting accelerometer reads, normalised):
-    it is carried along by the bias-corrected gyro (u̇ = u × ω) and pulled towards the measured
-    direction m = a/|a| by kp·(m × u) added to the rate, while ki integrates the same error into the gyro
-    bias (a Mahony filter on the gravity vector only: yaw is not observable from gravity, and the
-    stabilizer does not ask it of the estimator). As the paper's accelerometer compensation (§3), the
-    accelerometer is trusted only while a short low-pass of it (`gate_time_constant_s`: the paper's
-    "consecutive multiple total acceleration" test, single noisy samples must not trip it) has a
-    magnitude within `gate_m_s2` of g (the paper's threshold) and a direction within `gate_angle_deg`
-    of the gyro-propagated estimate (a horizontal push barely changes |a| but turns it) — i.e. while the
-    carrier is not accelerating. While more than 30 % of recent samples (`gate_duty_tau_s`) fail, the
-    motion is continuous (a sway on the lever arm) and averages out in the low kp: the gate then stands
-    aside rather than let the tilt drift on the gyro alone, or accept only a biased subset of samples. (The
-    stabilizer removes the acceleration of the IMU's lever arm about the carrier before it gets here.)
-    During the first `startup_s` seconds the gains ramp down from 10× (kp) and 100× (ki, so the damping
-    stays the same) to their set values, so the tilt and the turn-on bias converge quickly (the bias only
-    after the first quarter of it, once the initial tilt error is gone).
-    `ki = kp = 0` is pure gyro integration (no drift compensation), kept for comparison.
-
-    Contract shared with issue 4's estimators: `update(gyr_rad_s, acc_m_s2, dt_s)`, `pitch_rad`,
-    `roll_rad`, `rate_rad_s` (bias-corrected), `bias_rad_s`, `diagnostics()`.
-    """
-
-    def __init__(self, kp_per_s: float = 1.2, ki_per_s2: float = 0.36, gate_m_s2: float = 2.0,
-                 startup_s: float = 3.0, gate_time_constant_s: float = 0.05, gate_angle_deg: float = 3.0,
-                 gate_duty_tau_s: float = 5.0) -> None:
-        self.kp = kp_per_s
-        self.ki = ki_per_s2
-        self.gate = gate_m_s2
-        self.startup_s = startup_s
-        self.gate_tau_s = gate_time_constant_s
-        self._cos_gate = math.cos(math.radians(gate_angle_deg))
-        self._k_duty = 1.0 / gate_duty_tau_s
-        self._af = (0.0, 0.0, -GRAVITY_M_S2)  # short low-pass of the accelerometer, sensor axes
-        self._duty = 0.0  # low-passed fraction of samples failing the gate
-        self.u: tuple[float, float, float] | None = None
-        self.bx = self.by = self.bz = 0.0
-        self.rate_rad_s = (0.0, 0.0, 0.0)
-        self.roll_rad = 0.0
-        self.pitch_rad = 0.0
-        self._t_s = 0.0
-        self.rejected = 0
-
-    @property
-    def bias_rad_s(self) -> tuple[float, float, float]:
-        return (self.bx, self.by, self.bz)
-
-    def update(self, gyr_rad_s: tuple[float, float, float], acc_m_s2: tuple[float, float, float],
-               dt_s: float) -> None:
-        ax, ay, az = acc_m_s2
-        norm = math.sqrt(ax * ax + ay * ay + az * az)
-        self._t_s += dt_s
-        if self.u is None:
-            if norm < 1e-3:
-                return
-            self.u = (ax / norm, ay / norm, az / norm)
-            self._af = (ax, ay, az)
-            self.rate_rad_s = (gyr_rad_s[0] - self.bx, gyr_rad_s[1] - self.by, gyr_rad_s[2] - self.bz)
-            self._angles()
-            return
-        ux, uy, uz = self.u
-        gx, gy, gz = gyr_rad_s
-        kp, ki = self.kp, self.ki
-        if self._t_s < self.startup_s:
-            # start-up: gains ramp down from 10× (kp) and 100× (ki, same damping) to their set values,
-            # so the tilt and the turn-on bias converge fast and no step in the gains kicks the bias
-            m = 1.0 + 9.0 * (1.0 - self._t_s / self.startup_s)
-            # ... but the bias is left alone for the first quarter: the initial tilt, taken from one
-            # noisy accelerometer sample, is off by up to a few degrees, and integrating that error would
-            # kick the bias estimate by degrees per second
-            kp, ki = m * kp, (m * m * ki if self._t_s > 0.25 * self.startup_s else 0.0)
-        ex = ey = ez = 0.0
-        if (kp > 0.0 or ki > 0.0) and norm > 1e-3:
-            # the gate tests a short low-pass of the accelerometer (single noisy samples must not trip it):
-            # its magnitude against g, and its direction against the gyro-propagated estimate u (a
-            # horizontal push barely changes |a| but turns its direction)
-            k = dt_s / self.gate_tau_s
-            k = 1.0 if k > 1.0 else k
-            fx, fy, fz = self._af
-            fx += (ax - fx) * k
-            fy += (ay - fy) * k
-            fz += (az - fz) * k
-            self._af = (fx, fy, fz)
-            fn = math.sqrt(fx * fx + fy * fy + fz * fz)
-            bad = abs(fn - GRAVITY_M_S2) > self.gate or fx * ux + fy * uy + fz * uz < self._cos_gate * fn
-            # ... unless it fails most of the time: continuous motion (a sway on the lever arm) then
-            # averages out in the low kp, and ignoring the accelerometer for good would let the tilt drift
-            self._duty += ((1.0 if bad else 0.0) - self._duty) * self._k_duty * dt_s
-            if bad and self._duty < 0.3:
-                self.rejected += 1
-            else:
-                inv = 1.0 / norm
-                mx, my, mz = ax * inv, ay * inv, az * inv
-                ex, ey, ez = my * uz - mz * uy, mz * ux - mx * uz, mx * uy - my * ux
-                self.bx -= ki * ex * dt_s
-                self.by -= ki * ey * dt_s
-                self.bz -= ki * ez * dt_s
-        wx, wy, wz = gx - self.bx, gy - self.by, gz - self.bz
-        self.rate_rad_s = (wx, wy, wz)
-        wx += kp * ex
-        wy += kp * ey
-        wz += kp * ez
-        # u̇ = u × ω, then renormalise (first order is enough at 1.2 ms steps)
-        nx = ux + dt_s * (uy * wz - uz * wy)
-        ny = uy + dt_s * (uz * wx - ux * wz)
-        nz = uz + dt_s * (ux * wy - uy * wx)
-        inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
-        self.u = (nx * inv, ny * inv, nz * inv)
-        self._angles()
-
-    def _angles(self) -> None:
-        ux, uy, uz = self.u  # type: ignore[misc]
-        # a resting accelerometer reads g·(sin θ, −sin φ cos θ, −cos φ cos θ)
-        self.pitch_rad = math.atan2(ux, math.sqrt(uy * uy + uz * uz))
-        self.roll_rad = math.atan2(-uy, -uz)
-
-    def diagnostics(self) -> dict[str, Any]:
-        return {"gyro_bias_rad_s": self.bias_rad_s, "accel_rejected": self.rejected}
-
-
-def make_attitude_estimator(p: StabilizerParams, estimator_config: dict[str, Any] | None = None) -> Any:
-    """The attitude source named by `p.estimator`.
-
-    ``tilt``, ``paper``, ``kalman``: `mavgimbal.estimator`'s, with their section of the config's
-    `estimator:` (given whole as `estimator_config`); ``mahony``: this module's `GravityMahonyEstimator`;
-    ``gyro``: gyro integration only.
-    """
-    if p.estimator == "gyro":
-        return GravityMahonyEstimator(0.0, 0.0, p.accel_gate_m_s2, 0.0)
-    if p.estimator in ESTIMATORS:
-        return make_estimator(p.estimator, (estimator_config or {}).get(p.estimator))
-    return GravityMahonyEstimator(p.estimator_kp_per_s, p.estimator_ki_per_s2, p.accel_gate_m_s2, p.estimator_startup_s)
-
-
 # ================================================================ stabilizer
 
 
 class Stabilizer:
     def __init__(self, params: StabilizerParams | None = None, estimator_config: dict[str, Any] | None = None) -> None:
         self.p = p = params or StabilizerParams()
-        self.attitude = make_attitude_estimator(p, estimator_config)
+        self.attitude: AttitudeEstimator = estimation.make_estimator(
+            p.estimator, (estimator_config or {}).get(p.estimator))
         self.shaper = SetpointShaper(p.shaper_params())
         r = math.radians
         self._ka = p.angle_gain_per_s

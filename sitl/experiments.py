@@ -31,7 +31,10 @@ Profiles (all documented in docs/experiments.md):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -336,3 +339,90 @@ def generate_imu(motion: ExperimentMotion, seed: int = 0, rate_hz: float = SAMPL
 def scenarios() -> dict[str, ExperimentMotion]:
     """The four profiles by name, for ``mavgimbal sim --scenario experiment1..4``."""
     return {name: experiment(name) for name in EXPERIMENTS}
+
+
+# ---------------------------------------------------------------- the paper's Table 1, in simulation
+
+
+def run_experiments(seed: int = 1, duration_s: float | None = None, methods: tuple[str, ...] | None = None,
+                    params: dict[str, dict[str, Any]] | None = None,
+                    progress: Callable[[str, str], None] | None = None,
+                    ) -> tuple[dict[str, dict[str, dict[str, float]]], dict[str, dict[str, np.ndarray]]]:
+    """Results {experiment: {method: {max_deg, min_deg, rmse_deg}}} and traces for the plots.
+
+    Each experiment's IMU data (seed ``seed`` for the sensor errors and the pulses) runs through every
+    method of :data:`mavgimbal.estimation.evaluate.METHODS` (or ``methods``).
+    """
+    from mavgimbal.estimation.evaluate import METHODS, method_pitch, pitch_stats
+
+    results: dict[str, dict[str, dict[str, float]]] = {}
+    traces: dict[str, dict[str, np.ndarray]] = {}
+    for name in EXPERIMENTS:
+        batch = generate_imu(experiment(name, pulse_seed=seed), seed=seed, duration_s=duration_s)
+        truth = batch.truth.pitch_rad
+        results[name] = {}
+        traces[name] = {"t_s": batch.t_s, "truth": truth}
+        for m in methods or METHODS:
+            if progress:
+                progress(name, m)
+            pitch = method_pitch(m, batch.gyr_rad_s, batch.acc_m_s2, batch.dt_s, params)
+            results[name][m] = pitch_stats(pitch, truth)
+            traces[name][m] = pitch
+    return results, traces
+
+
+def format_table(results: dict[str, dict[str, dict[str, float]]]) -> str:
+    """The results in the layout of the paper's Table 1 (one RMSE per method)."""
+    from mavgimbal.estimation.evaluate import LABELS
+
+    methods = list(next(iter(results.values())))
+    w = 12
+    head = f"{'Test':<6}{'':<9}" + "".join(f"{m:>{w}}" for m in methods)
+    lines = ["Comparison values of different model output (deg), pitch of the IMU; RMSE against truth",
+             "  " + ", ".join(f"{m} = {LABELS[m]}" for m in methods if m in LABELS), head]
+    for i, (name, res) in enumerate(results.items(), 1):
+        lines.append(f"{i:<6}{'Maximum':<9}" + "".join(f"{res[m]['max_deg']:>{w}.4f}" for m in methods))
+        lines.append(f"{'':<6}{'Minimum':<9}" + "".join(f"{res[m]['min_deg']:>{w}.4f}" for m in methods))
+        lines.append(f"{'':<6}{'RMSE':<9}" + "".join(f"{res[m]['rmse_deg']:>{w}.4f}" for m in methods))
+        lines.append(f"{'':<6}({TITLES.get(name, name)})")
+    return "\n".join(lines)
+
+
+def write_plots(traces: dict[str, dict[str, np.ndarray]], out: Path) -> list[Path]:
+    """Figure 8-11-style PNGs in ``out`` (created); raises ImportError without matplotlib."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mavgimbal.estimation.evaluate import LABELS, METHODS
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    colors = {"gyro": "red", "accel": "green", "paper": "#b3006b", "kalman": "blue", "tilt": "black",
+              "mahony": "grey"}
+    for i, (name, tr) in enumerate(traces.items(), 1):
+        fig, (ax, ax_err) = plt.subplots(2, 1, figsize=(10, 7), sharex=True,
+                                         gridspec_kw={"height_ratios": [3, 2]})
+        t = tr["t_s"]
+        for m in METHODS:
+            if m in tr:
+                ax.plot(t, np.degrees(tr[m]), lw=0.8, color=colors[m], label=LABELS[m],
+                        alpha=0.5 if m == "accel" else 1.0)
+                if m not in ("gyro", "accel"):
+                    ax_err.plot(t, np.degrees(tr[m] - tr["truth"]), lw=0.8, color=colors[m], label=LABELS[m])
+        ax.plot(t, np.degrees(tr["truth"]), lw=1.2, ls="--", color="orange", label="true pitch")
+        ax.set_ylabel("pitch (deg)")
+        ax.set_title(f"Experiment {i} ({name})")
+        ax.legend(fontsize=8, ncol=3)
+        ax.grid(alpha=0.3)
+        ax_err.set_xlabel("time (s)")
+        ax_err.set_ylabel("error (deg)")
+        ax_err.legend(fontsize=8, ncol=3)
+        ax_err.grid(alpha=0.3)
+        p = out / f"figure_{7 + i}_{name}.png"
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths

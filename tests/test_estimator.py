@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
 
-from mavgimbal.estimator import (
+from mavgimbal.estimation import (
     CONFIG,
     ESTIMATORS,
     KalmanEstimator,
+    MahonyEstimator,
     PaperEstimator,
     TiltEstimator,
     make_estimator,
@@ -21,7 +23,8 @@ from mavgimbal.schema import ConfigError, Key, defaults, validate
 from sitl.experiments import EXPERIMENTS, GRAVITY_M_S2, experiment, generate_imu
 
 DEG = math.pi / 180.0
-SEED = 3
+# every assertion must hold on any seed: MAVGIMBAL_TEST_SEED=1 .. 10 runs them on others
+SEED = int(os.environ.get("MAVGIMBAL_TEST_SEED", "3"))
 DUR_S = 30.0
 
 
@@ -79,16 +82,45 @@ def test_contract_outputs(kind, batches):
     assert {"accepted", "reason", "bias_rad_s"} <= set(diag)
 
 
-def test_batch_equals_update_loop(batches):
+@pytest.mark.parametrize("kind", list(ESTIMATORS))
+def test_batch_equals_update_loop(kind, batches):
     b = batches["experiment4"]
     n = 3000
     dts = np.full(n, b.dt_s)
     dts[::7] *= 1.3  # jitter, so the per-sample period path is exercised
-    q_batch = make_estimator("tilt").update_batch(b.gyr_rad_s[:n], b.acc_m_s2[:n], dts)
-    est = make_estimator("tilt")
+    q_batch = make_estimator(kind).update_batch(b.gyr_rad_s[:n], b.acc_m_s2[:n], dts)
+    est = make_estimator(kind)
+    q_loop = []
     for i in range(n):
         est.update(b.gyr_rad_s[i].tolist(), b.acc_m_s2[i].tolist(), float(dts[i]))
-    assert np.array_equal(q_batch[-1], np.array(est.quaternion))
+        q_loop.append(est.quaternion)
+    assert np.array_equal(q_batch, np.array(q_loop))
+
+
+@pytest.mark.parametrize("kind", list(ESTIMATORS))
+def test_split_and_resume_equals_one_run(kind, batches):
+    b = batches["experiment4"]
+    n, cut = 6000, 3500  # the cut falls after the start-up stages, inside the motion
+    one = make_estimator(kind)
+    q_one = one.update_batch(b.gyr_rad_s[:n], b.acc_m_s2[:n], b.dt_s)
+    first = make_estimator(kind)
+    first.update_batch(b.gyr_rad_s[:cut], b.acc_m_s2[:cut], b.dt_s)
+    saved = first.state
+    first.update_batch(b.gyr_rad_s[cut:cut + 500], b.acc_m_s2[cut:cut + 500], b.dt_s)  # moves on
+    resumed = make_estimator(kind)  # a fresh one, given the saved state
+    resumed.state = saved
+    q_rest = resumed.update_batch(b.gyr_rad_s[cut:n], b.acc_m_s2[cut:n], b.dt_s)
+    assert np.array_equal(q_rest, q_one[cut:])
+    assert resumed.bias_rad_s == one.bias_rad_s
+    # the saved state was a copy: running on did not change it, so it resumes again the same way
+    again = make_estimator(kind)
+    again.state = saved
+    assert np.array_equal(again.update_batch(b.gyr_rad_s[cut:n], b.acc_m_s2[cut:n], b.dt_s), q_one[cut:])
+
+
+def test_state_of_another_kind_is_refused():
+    with pytest.raises(ValueError, match="tilt"):
+        make_estimator("paper").state = make_estimator("tilt").state
 
 
 # ---------------------------------------------------------------- bias
@@ -245,6 +277,8 @@ def test_degenerate_inputs_never_make_nan(kind):
             assert all(math.isfinite(v) for v in vals), (gyr, acc, dt, vals)
             assert abs(math.hypot(*est.quaternion) - 1.0) < 1e-6
     est.diagnostics()
+    if kind == "gyro":
+        return  # gyro integration has nothing to come back level with
     # a second of free fall, then rest: the estimator comes back level
     for _ in range(819):
         est.update((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1 / 819.2)
@@ -275,7 +309,7 @@ def test_tilt_diagnostics_report_gate_and_bias():
 
 @pytest.fixture(scope="module")
 def rmse(batches):
-    from mavgimbal.cmd_experiments import method_pitch
+    from mavgimbal.estimation.evaluate import method_pitch
 
     out = {}
     for name, b in batches.items():
@@ -310,3 +344,76 @@ def test_random_garbage_never_makes_nan(kind):
         vals = list(est.quaternion) + [est.pitch_rad, est.roll_rad] + list(est.bias_rad_s) \
             + list(est.rate_rad_s)
         assert all(math.isfinite(v) for v in vals), (gyr, acc, dt)
+
+# ---------------------------------------------------------------- mahony (the stabilizer's default) and gyro
+
+DT = 1.0 / 819.2
+D = math.radians
+LEVEL = (0.0, 0.0, -GRAVITY_M_S2)
+
+
+def tilted_accel(roll: float, pitch: float) -> tuple[float, float, float]:
+    g = GRAVITY_M_S2
+    return (g * math.sin(pitch), -g * math.sin(roll) * math.cos(pitch), -g * math.cos(roll) * math.cos(pitch))
+
+
+def test_mahony_finds_tilt_and_gyro_bias():
+    rng = np.random.default_rng(4)
+    bias = (D(0.3), D(-0.4), D(0.1))
+    est = MahonyEstimator({"startup_s": 5.0})
+    for _ in range(int(40.0 / DT)):
+        gyr = tuple(b + D(1.0) * n for b, n in zip(bias, rng.standard_normal(3), strict=True))
+        acc = tuple(a + 0.36 * n for a, n in zip(tilted_accel(D(5.0), D(-12.0)), rng.standard_normal(3), strict=True))
+        est.update(gyr, acc, DT)
+    assert est.roll_rad == pytest.approx(D(5.0), abs=D(0.15))
+    assert est.pitch_rad == pytest.approx(D(-12.0), abs=D(0.15))
+    # bias is observable about the two horizontal axes only (mostly x and y of a near-level sensor)
+    assert est.bias_rad_s[0] == pytest.approx(bias[0], abs=D(0.05))
+    assert est.bias_rad_s[1] == pytest.approx(bias[1], abs=D(0.05))
+    # the output rate is the bias-corrected gyro
+    assert est.rate_rad_s[1] == pytest.approx(0.0, abs=D(5.0))
+    assert set(est.diagnostics()) >= {"gyro_bias_rad_s", "accel_rejected"}
+
+
+def test_gyro_only_estimator_drifts_by_the_bias():
+    est = make_estimator("gyro")
+    for _ in range(int(10.0 / DT)):
+        est.update((0.0, D(0.5), 0.0), LEVEL, DT)
+    assert est.pitch_rad == pytest.approx(D(5.0), rel=1e-3)  # 0.5°/s for 10 s, nothing pulls it back
+    assert est.bias_rad_s == (0.0, 0.0, 0.0)
+
+
+def test_mahony_ignores_the_accelerometer_while_the_carrier_accelerates():
+    est = MahonyEstimator({"startup_s": 0.0})
+    for _ in range(200):
+        est.update((0.0, 0.0, 0.0), LEVEL, DT)
+    # a 1.5 s push (3 m/s² forward and down): the accelerometer points ~15° off vertical. (Pushes longer
+    # than ~1.8 s count as continuous motion and are averaged instead: see the class doc.)
+    accel = (-3.0 * 1.0, 0.0, -GRAVITY_M_S2 - 3.0)
+    for _ in range(int(1.5 / DT)):
+        est.update((0.0, 0.0, 0.0), accel, DT)
+    assert abs(est.pitch_rad) < D(0.5)  # what passes before the low-passed gate closes
+    assert est.rejected > 0
+    ungated = MahonyEstimator({"gate_m_s2": 20.0, "startup_s": 0.0, "gate_angle_deg": 180.0})
+    for _ in range(200):
+        ungated.update((0.0, 0.0, 0.0), LEVEL, DT)
+    for _ in range(int(1.5 / DT)):
+        ungated.update((0.0, 0.0, 0.0), accel, DT)
+    assert abs(ungated.pitch_rad) > D(5.0)
+
+
+def test_mahony_catches_a_horizontal_push_by_the_direction_test():
+    # 0.3 g sideways: |a| changes by 4 % only (inside the magnitude gate), the direction by 17°
+    est = MahonyEstimator({"startup_s": 0.0})
+    for _ in range(200):
+        est.update((0.0, 0.0, 0.0), LEVEL, DT)
+    push = (0.0, -0.3 * GRAVITY_M_S2, -GRAVITY_M_S2)
+    for _ in range(int(1.0 / DT)):
+        est.update((0.0, 0.0, 0.0), push, DT)
+    assert abs(est.roll_rad) < D(0.5)
+    no_direction_test = MahonyEstimator({"startup_s": 0.0, "gate_angle_deg": 180.0})
+    for _ in range(200):
+        no_direction_test.update((0.0, 0.0, 0.0), LEVEL, DT)
+    for _ in range(int(1.0 / DT)):
+        no_direction_test.update((0.0, 0.0, 0.0), push, DT)
+    assert abs(no_direction_test.roll_rad) > D(3.0)

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mavgimbal import cmd_experiments
+from mavgimbal.estimation.evaluate import METHODS
 from sitl.experiments import (
     EXPERIMENTS,
     GRAVITY_M_S2,
@@ -19,6 +21,7 @@ from sitl.experiments import (
     make_pulses,
 )
 from sitl.motion import CarrierMotion, CarrierTruth, euler_rates_to_body
+from tests.conftest import run_cli
 
 
 @pytest.mark.parametrize("name", EXPERIMENTS)
@@ -137,7 +140,7 @@ def test_experiments_command_json(capsys):
     out = json.loads(capsys.readouterr().out)
     assert list(out) == list(EXPERIMENTS)
     for res in out.values():
-        assert list(res) == list(cmd_experiments.METHODS)
+        assert list(res) == list(METHODS)
         for v in res.values():
             assert set(v) == {"max_deg", "min_deg", "rmse_deg"}
             assert v["min_deg"] <= v["max_deg"] and v["rmse_deg"] >= 0
@@ -173,3 +176,51 @@ def test_scenarios_by_name():
     assert all(m.name == n for n, m in sc.items())
     with pytest.raises(ValueError):
         experiment("experiment5")
+
+
+# ---------------------------------------------------------------- the command as a user runs it
+
+
+def _hide_package(tmp_path, monkeypatch, name: str) -> None:
+    """Make ``import name`` fail in CLI subprocesses, as on an install without that extra."""
+    fake = tmp_path / "hide" / name
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text(f"raise ImportError('{name} is not installed')\n")
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path / "hide"))
+
+
+@pytest.mark.parametrize(("args", "expect"), [
+    (["--duration", "-1"], "--duration"),
+    (["--duration", "abc"], "--duration"),
+    (["--seed", "-3"], "--seed"),
+])
+def test_experiments_rejects_bad_arguments(args, expect):
+    r = run_cli("experiments", *args, timeout=60.0)
+    assert r.returncode == 2 and expect in r.stderr and "Traceback" not in r.stderr
+    assert r.stdout == ""
+
+
+def test_experiments_rejects_unusable_out_before_the_work(tmp_path):
+    existing = tmp_path / "a_file.txt"
+    existing.write_text("keep me\n")
+    r = run_cli("experiments", "--out", str(existing), timeout=60.0)
+    assert r.returncode == 2 and str(existing) in r.stderr and "Traceback" not in r.stderr
+    assert r.stdout == ""  # no table: nothing was computed
+    assert existing.read_text() == "keep me\n"
+    if Path("/proc").is_dir():
+        r = run_cli("experiments", "--out", "/proc/nope", timeout=60.0)
+        assert r.returncode == 2 and "/proc/nope" in r.stderr and "Traceback" not in r.stderr
+        assert r.stdout == ""
+
+
+def test_experiments_out_without_matplotlib_names_the_extra(tmp_path, monkeypatch):
+    _hide_package(tmp_path, monkeypatch, "matplotlib")
+    r = run_cli("experiments", "--out", str(tmp_path / "plots"), timeout=60.0)
+    assert r.returncode == 2 and "pip install 'mavgimbal[plot]'" in r.stderr
+    assert r.stdout == "" and "Traceback" not in r.stderr
+
+
+def test_experiments_help_is_plain_text():
+    r = run_cli("experiments", "--help", timeout=60.0)
+    assert r.returncode == 0 and "Table 1" in r.stdout
+    assert "``" not in r.stdout and ":mod:" not in r.stdout and ":data:" not in r.stdout

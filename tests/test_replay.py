@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 
 from mavgimbal import cmd_replay
-from mavgimbal.estimator import euler_to_quat
+from mavgimbal.estimation import PEERS, evaluate
 from mavgimbal.replay_io import inclination_errors_rad, load, load_csv, ned_to_z_up, write_csv
+from mavgimbal.rotations import euler_to_quat
 from sitl.experiments import experiment, generate_imu
+from tests.conftest import run_cli
 
 BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
 if not BROAD.exists():
@@ -94,18 +96,18 @@ def test_broad_trial_slice():
     sl = slice(0, n)
     rmse = {}
     for name in ("tilt", "kalman"):
-        q, _ = cmd_replay.estimate(name, rec.gyr_rad_s[sl], rec.acc_m_s2[sl], rec.dt_s[sl],
-                                   cmd_replay.replay_params(name, rec))
+        q, _ = evaluate.estimate(name, rec.gyr_rad_s[sl], rec.acc_m_s2[sl], rec.dt_s[sl],
+                                   evaluate.sensor_params(name, rec))
         err = inclination_errors_rad(q, rec.q_truth[sl], True)[rec.movement[sl]]
         rmse[name] = math.degrees(math.sqrt(float(np.nanmean(err ** 2))))
     assert rmse["tilt"] < rmse["kalman"]
 
 
-@pytest.mark.parametrize("peer", cmd_replay.PEERS)
+@pytest.mark.parametrize("peer", list(PEERS))
 def test_peers_run_when_installed(peer):
-    pytest.importorskip(cmd_replay.PEER_PACKAGES[peer])
+    pytest.importorskip(PEERS[peer])
     b = generate_imu(experiment("experiment1"), seed=2, duration_s=3.0)
-    q = cmd_replay.run_peer(peer, b.gyr_rad_s, b.acc_m_s2, b.dt_s)
+    q = evaluate.run_peer(peer, b.gyr_rad_s, b.acc_m_s2, b.dt_s)
     assert q.shape == (len(b.t_s), 4) and np.isfinite(q).all()
     # the peers' output is turned into our z-down frame: a still carrier reads its static tilt
     err = inclination_errors_rad(q[-100:], b.q_true[-100:], truth_z_up=False)
@@ -120,3 +122,58 @@ def test_argparse_registration():
     cmd_replay.register(sub)
     args = parser.parse_args(["replay", "x.csv", "--estimator", "tilt"])
     assert args.func is cmd_replay.run and args.estimator == ["tilt"]
+
+
+# ---------------------------------------------------------------- the command as a user runs it
+
+
+@pytest.mark.parametrize("content", [b"", b"MATLAB 5.0 MAT-file, garbage follows" + bytes(range(256)),
+                                     bytes(range(256)) * 4])
+def test_replay_corrupt_mat_is_a_one_line_error(tmp_path, content):
+    bad = tmp_path / "corrupt.mat"
+    bad.write_bytes(content)
+    r = run_cli("replay", str(bad), "--estimator", "paper", timeout=60.0)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and str(bad) in r.stderr
+    assert r.stdout == ""
+
+
+def test_replay_truncated_broad_trial_is_a_one_line_error(tmp_path):
+    if not TRIAL.exists():
+        pytest.skip("BROAD trial not available")
+    bad = tmp_path / "truncated.mat"
+    bad.write_bytes(TRIAL.read_bytes()[:200_000])
+    r = run_cli("replay", str(bad), "--estimator", "paper", timeout=60.0)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and str(bad) in r.stderr
+
+
+@pytest.mark.parametrize(("peer", "package"), [("vqf", "vqf"), ("ahrs-madgwick", "ahrs")])
+def test_replay_peer_without_the_bench_extra_names_the_pip_command(sim_csv, tmp_path, monkeypatch, peer, package):
+    fake = tmp_path / "hide" / package
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text(f"raise ImportError('{package} is not installed')\n")
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path / "hide"))
+    r = run_cli("replay", str(sim_csv), "--estimator", peer, timeout=60.0)
+    assert r.returncode == 2 and "pip install 'mavgimbal[bench]'" in r.stderr and peer in r.stderr
+    assert r.stdout == "" and "Traceback" not in r.stderr
+
+
+def test_replay_default_estimator_is_the_stabilizers(sim_csv):
+    from mavgimbal.estimation import DEFAULT, ESTIMATORS
+    from mavgimbal.stabilizer import CONFIG as STABILIZER_CONFIG
+    from mavgimbal.stabilizer import Stabilizer
+
+    assert STABILIZER_CONFIG["estimator"].default == DEFAULT
+    assert type(Stabilizer().attitude) is ESTIMATORS[DEFAULT]  # the very class replay runs
+    r = run_cli("replay", str(sim_csv), "--estimator", DEFAULT, "--estimator", "gyro", "--json", timeout=120.0)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert list(out) == [DEFAULT, "gyro"]
+    assert math.isfinite(out[DEFAULT]["inclination_rmse_deg"])
+
+
+def test_replay_help_is_plain_text():
+    r = run_cli("replay", "--help", timeout=60.0)
+    assert r.returncode == 0 and "inclination" in r.stdout
+    assert "``" not in r.stdout and ":mod:" not in r.stdout

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 
 from mavgimbal import config, kinematics
 from mavgimbal.motors import MotorState
 from mavgimbal.rotations import euler_to_quat
-from mavgimbal.stabilizer import CONFIG, GravityMahonyEstimator, Stabilizer, StabilizerParams
+from mavgimbal.stabilizer import CONFIG, Stabilizer, StabilizerParams
 from mavgimbal.types import (
     GRAVITY_M_S2,
     CarrierState,
@@ -28,63 +27,15 @@ LEVEL = (0.0, 0.0, -GRAVITY_M_S2)
 HOLD = GimbalSetpoint(SetpointMode.HOLD)
 
 
-def test_params_cover_the_config_section():
-    cfg = config.default_config()["stabilizer"]
-    assert set(cfg) == set(CONFIG)
-    assert StabilizerParams(**cfg) == StabilizerParams()
-
-
-# ---------------------------------------------------------------- estimator
-
-
 def tilted_accel(roll: float, pitch: float) -> tuple[float, float, float]:
     g = GRAVITY_M_S2
     return (g * math.sin(pitch), -g * math.sin(roll) * math.cos(pitch), -g * math.cos(roll) * math.cos(pitch))
 
 
-def test_tilt_estimator_finds_tilt_and_gyro_bias():
-    rng = np.random.default_rng(4)
-    bias = (D(0.3), D(-0.4), D(0.1))
-    est = GravityMahonyEstimator(startup_s=5.0)
-    for _ in range(int(40.0 / DT)):
-        gyr = tuple(b + D(1.0) * n for b, n in zip(bias, rng.standard_normal(3), strict=True))
-        acc = tuple(a + 0.36 * n for a, n in zip(tilted_accel(D(5.0), D(-12.0)), rng.standard_normal(3), strict=True))
-        est.update(gyr, acc, DT)
-    assert est.roll_rad == pytest.approx(D(5.0), abs=D(0.15))
-    assert est.pitch_rad == pytest.approx(D(-12.0), abs=D(0.15))
-    # bias is observable about the two horizontal axes only (mostly x and y of a near-level sensor)
-    assert est.bias_rad_s[0] == pytest.approx(bias[0], abs=D(0.05))
-    assert est.bias_rad_s[1] == pytest.approx(bias[1], abs=D(0.05))
-    # the output rate is the bias-corrected gyro
-    assert est.rate_rad_s[1] == pytest.approx(0.0, abs=D(5.0))
-    assert set(est.diagnostics()) >= {"gyro_bias_rad_s", "accel_rejected"}
-
-
-def test_gyro_only_estimator_drifts_by_the_bias():
-    est = GravityMahonyEstimator(0.0, 0.0, startup_s=0.0)
-    for _ in range(int(10.0 / DT)):
-        est.update((0.0, D(0.5), 0.0), LEVEL, DT)
-    assert est.pitch_rad == pytest.approx(D(5.0), rel=1e-3)  # 0.5°/s for 10 s, nothing pulls it back
-    assert est.bias_rad_s == (0.0, 0.0, 0.0)
-
-
-def test_accelerometer_ignored_while_the_carrier_accelerates():
-    est = GravityMahonyEstimator(startup_s=0.0)
-    for _ in range(200):
-        est.update((0.0, 0.0, 0.0), LEVEL, DT)
-    # a 1.5 s push (3 m/s² forward and down): the accelerometer points ~15° off vertical. (Pushes longer
-    # than ~1.8 s count as continuous motion and are averaged instead: see the class doc.)
-    accel = (-3.0 * 1.0, 0.0, -GRAVITY_M_S2 - 3.0)
-    for _ in range(int(1.5 / DT)):
-        est.update((0.0, 0.0, 0.0), accel, DT)
-    assert abs(est.pitch_rad) < D(0.5)  # what passes before the low-passed gate closes
-    assert est.rejected > 0
-    ungated = GravityMahonyEstimator(gate_m_s2=100.0, startup_s=0.0, gate_angle_deg=180.0)
-    for _ in range(200):
-        ungated.update((0.0, 0.0, 0.0), LEVEL, DT)
-    for _ in range(int(1.5 / DT)):
-        ungated.update((0.0, 0.0, 0.0), accel, DT)
-    assert abs(ungated.pitch_rad) > D(5.0)
+def test_params_cover_the_config_section():
+    cfg = config.default_config()["stabilizer"]
+    assert set(cfg) == set(CONFIG)
+    assert StabilizerParams(**cfg) == StabilizerParams()
 
 
 # ---------------------------------------------------------------- carrier fusion, feedforward, staleness
@@ -265,23 +216,6 @@ def test_joint_angles_from_attitudes_when_the_backend_has_no_encoders():
     pitch_joint, yaw_joint = st.joints_rad
     assert pitch_joint == pytest.approx(D(10.0), abs=D(0.2))
     assert yaw_joint == pytest.approx(0.0, abs=D(0.5))
-
-
-def test_horizontal_push_is_caught_by_the_direction_test():
-    # 0.3 g sideways: |a| changes by 4 % only (inside the magnitude gate), the direction by 17°
-    est = GravityMahonyEstimator(startup_s=0.0)
-    for _ in range(200):
-        est.update((0.0, 0.0, 0.0), LEVEL, DT)
-    push = (0.0, -0.3 * GRAVITY_M_S2, -GRAVITY_M_S2)
-    for _ in range(int(1.0 / DT)):
-        est.update((0.0, 0.0, 0.0), push, DT)
-    assert abs(est.roll_rad) < D(0.5)
-    no_direction_test = GravityMahonyEstimator(startup_s=0.0, gate_angle_deg=180.0)
-    for _ in range(200):
-        no_direction_test.update((0.0, 0.0, 0.0), LEVEL, DT)
-    for _ in range(int(1.0 / DT)):
-        no_direction_test.update((0.0, 0.0, 0.0), push, DT)
-    assert abs(no_direction_test.roll_rad) > D(3.0)
 
 
 def test_unknown_body_rates_keep_the_attitude_but_drop_the_feedforward():

@@ -1,0 +1,77 @@
+"""Attitude estimators for the pitch-frame IMU, one module each, and the registry that builds them.
+
+========== =============================================================================================
+``gyro``   :mod:`.gyro`: gyro integration only, no drift compensation (the paper's "gyro output")
+``paper``  :mod:`.paper`: Li et al. 2019, §3: drift model (eq. 19), accelerometer angle (eq. 20), the
+           Figure 4 compensation (T1/T2 tests, restricting, scaling)
+``kalman`` :mod:`.kalman`: the paper's baseline, eq. 21-27, an [angle, bias] Kalman filter per tilt axis,
+           Q and R from the ADIS16350's noise
+``tilt``   :mod:`.tilt`: gravity direction with three-axis bias, a gated inertial-frame accelerometer
+           low-pass, rest detection, staged start-up
+``mahony`` :mod:`.mahony`: the stabilizer's default, a Mahony filter on the gravity vector with a gated
+           accelerometer
+========== =============================================================================================
+
+``make_estimator(name, section)`` builds one from its config section (``estimator.<name>``; None: the
+documented defaults). ``mavgimbal replay`` and ``experiments``, the benchmarks and the stabilizer all
+take their estimators from :data:`ESTIMATORS`; third-party estimators that ``replay`` can run next to
+them are named apart (:data:`PEERS`). The common API is in :mod:`.common`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mavgimbal.estimation import gyro, kalman, mahony, paper, tilt
+from mavgimbal.estimation.common import (
+    AttitudeEstimator,
+    BatchResult,
+    EstimatorBase,
+    EstimatorState,
+    quat_to_pitch_roll,
+    quats_to_pitch_roll,
+    run_batch,
+)
+from mavgimbal.estimation.gyro import GyroEstimator
+from mavgimbal.estimation.kalman import KalmanEstimator
+from mavgimbal.estimation.mahony import MahonyEstimator
+from mavgimbal.estimation.paper import PaperEstimator
+from mavgimbal.estimation.tilt import TiltEstimator
+from mavgimbal.schema import Section
+
+__all__ = ["CONFIG", "DEFAULT", "ESTIMATORS", "PEERS", "AttitudeEstimator", "BatchResult", "EstimatorBase",
+           "EstimatorState", "GyroEstimator", "KalmanEstimator", "MahonyEstimator", "PaperEstimator",
+           "TiltEstimator", "make_estimator", "quat_to_pitch_roll", "quats_to_pitch_roll", "run_batch"]
+
+ESTIMATORS: dict[str, type[EstimatorBase]] = {
+    "gyro": GyroEstimator,
+    "paper": PaperEstimator,
+    "kalman": KalmanEstimator,
+    "tilt": TiltEstimator,
+    "mahony": MahonyEstimator,
+}
+
+#: the stabilizer's default estimator (``stabilizer.estimator``)
+DEFAULT = "mahony"
+
+#: third-party estimators ``replay`` runs next to ours, with the package each needs (the 'bench' extra)
+PEERS: dict[str, str] = {"ahrs-mahony": "ahrs", "ahrs-madgwick": "ahrs", "vqf": "vqf", "imufusion": "imufusion"}
+
+#: one config section per estimator: ``estimator.<name>``
+CONFIG: Section = {
+    "gyro": gyro.CONFIG,
+    "paper": paper.CONFIG,
+    "kalman": kalman.CONFIG,
+    "tilt": tilt.CONFIG,
+    "mahony": mahony.CONFIG,
+}
+
+
+def make_estimator(name: str, params: dict[str, Any] | None = None) -> EstimatorBase:
+    """Build the estimator ``name`` from its config section (None: the documented defaults)."""
+    try:
+        cls = ESTIMATORS[name]
+    except KeyError:
+        raise ValueError(f"stabilizer.estimator: {name!r} is not one of the choices "
+                         f"(allowed: {', '.join(ESTIMATORS)})") from None
+    return cls(params)  # type: ignore[call-arg]

@@ -1,0 +1,549 @@
+"""Our gravity-direction estimator: three-axis gyro bias, a gated inertial-frame accelerometer filter."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from mavgimbal.estimation.common import DEG, EstimatorBase, G, quat_to_pitch_roll
+from mavgimbal.schema import Key, Section, validate
+
+CONFIG: Section = {
+    "tau_acc_s": Key(3.0, "time constant of the inertial-frame accelerometer low-pass that defines "
+                     "the gravity direction (s)", min=0.01, max=1000.0),
+    "tau_fast_s": Key(0.04, "time constant of the short accelerometer low-pass the gate tests (s)",
+                      min=0.0, max=10.0),
+    "gate_angle_deg": Key(8.0, "consistency test: largest angle between the measured and the "
+                          "gyro-propagated gravity direction (deg)", min=0.0, max=180.0),
+    "gate_mag_g": Key(0.30, "magnitude test (the paper's T1, on the short low-pass): largest "
+                      "| |a|/|g_est| - 1 |", min=0.0, max=10.0),
+    "gate_hold_s": Key(0.10, "both tests must pass this long before the accelerometer is used again "
+                       "(the paper's T2 over N samples, as a time)", min=0.0, max=100.0),
+    "gate_persist_s": Key(0.15, "a test must fail this long before samples are rejected (brief "
+                          "deviations average out in the long low-pass)", min=0.0, max=100.0),
+    "gate_rate_ref_dps": Key(100.0, "the persistence grows by (rate/this)^2 under rotation (deg/s, 0: "
+                             "fixed)", min=0.0, max=1e5),
+    "gate_duty_max": Key(0.3, "the gate stands aside ('averaging') while more than this fraction of "
+                         "recent samples fail its tests: continuous motion, which the long low-pass "
+                         "averages out", min=0.0, max=1.0),
+    "gate_duty_tau_s": Key(5.0, "time constant of that fraction (s)", min=0.01, max=1000.0),
+    "gate_timeout_s": Key(10.0, "after this long rejected, accept again (recovers from a wrong "
+                          "estimate or a sustained acceleration)", min=0.1, max=3600.0),
+    "reject_weight": Key(0.0, "weight of a rejected sample in the gravity filter (0 = ignore it)",
+                         min=0.0, max=1.0),
+    "startup_s": Key(1.0, "start-up stage: gate off and a running-mean gravity filter for this long",
+                     min=0.0, max=100.0),
+    "bias_gain_per_s": Key(0.03, "motion bias learning: inverse time constant of the bias integrator "
+                           "fed by the inclination correction (1/s)", min=0.0, max=10.0),
+    "bias_spin_max_dps": Key(200.0, "motion bias learning only below this rotation rate (deg/s)",
+                             min=0.0, max=10000.0),
+    "bias_averaging_min_dps": Key(250.0, "while the gate stands aside ('averaging'), motion bias learning "
+                                  "only above this rotation rate (deg/s)", min=0.0, max=1e5),
+    "bias_clip_dps": Key(5.0, "largest bias estimate per axis (deg/s)", min=0.0, max=1000.0),
+    "rest_gyro_dps": Key(1.5, "rest detection: largest deviation of the short from the long gyro "
+                         "low-pass (deg/s)", min=0.0, max=1000.0),
+    "rest_acc_m_s2": Key(0.3, "rest detection: largest deviation of the short from the long "
+                         "accelerometer low-pass (m/s^2)", min=0.0, max=1000.0),
+    "rest_min_s": Key(1.0, "rest detection: both deviations small for this long (s)", min=0.0,
+                      max=100.0),
+    "rest_tau_s": Key(0.5, "time constant of the long gyro/accelerometer low-pass of the rest "
+                      "detector (s)", min=0.01, max=100.0),
+    "bias_rest_tau_s": Key(2.0, "at rest the bias follows the long gyro low-pass with this time "
+                           "constant (s)", min=0.01, max=1000.0),
+    "gyro_range_dps": Key(300.0, "gyro measuring range; a sample at or beyond it is saturated "
+                          "(ADIS16350: 300)", min=1.0, max=1e5),
+    "acc_range_m_s2": Key(98.0, "accelerometer range; a sample at or beyond it is not used "
+                          "(ADIS16350: 10 g)", min=1.0, max=1e5),
+    "dt_max_s": Key(0.1, "longest sample period integrated; a longer gap is integrated as this and "
+                    "restarts the start-up stage", min=1e-4, max=100.0),
+}
+
+
+class TiltEstimator(EstimatorBase):
+    """Gravity-direction estimator with three-axis gyro bias and a robust accelerometer gate.
+
+    Structure (after VQF, Laidig & Seel 2023, with the paper's gating generalised):
+
+    * ``qg``: strapdown integration of the bias-corrected gyro (exact axis-angle step for any dt);
+    * the accelerometer is rotated into the ``qg`` frame, which is almost inertial, and low-passed there
+      twice: a short filter (``tau_fast_s``) that the gate tests and a long one (``tau_acc_s``) whose
+      direction *is* the gravity estimate. In an inertial frame gravity is constant while a bounded
+      motion's acceleration averages out, so the long filter has no phase lag against rotation;
+    * ``qa``: an inclination correction (earth side) that turns the long filter's direction to vertical,
+      fully, every sample. The output is ``qa ⊗ qg``; heading comes from gyro integration alone;
+    * the gate (the paper's T1/T2, generalised): the short filter's magnitude must be within
+      ``gate_mag_g`` of the gravity estimate's (T1) *and* its direction within ``gate_angle_deg`` of the
+      gyro-propagated gravity direction (consistency between accelerometer and gyro: a horizontal push
+      barely changes |a| but turns its direction). A failure shorter than ``gate_persist_s`` is let
+      through (taps, jerks); after a rejection both must hold for ``gate_hold_s`` (T2 / N) before
+      samples feed the long filter again; a rejection lasting ``gate_timeout_s`` is overridden. While
+      more than ``gate_duty_max`` of recent samples fail, the gate stands aside ("averaging"): under
+      continuous vigorous motion rejecting would keep the tails but drop the peaks of the motion's
+      acceleration (a bias), while the long low-pass averages the whole motion out. Rejected samples
+      are replaced by the current estimate, so the filter coasts;
+    * bias: at rest (short and long gyro/accelerometer low-passes agree for ``rest_min_s``) the bias
+      is a running mean of the long gyro low-pass, then follows it (``bias_rest_tau_s``); in motion the
+      horizontal part of the inclination correction is integrated into the bias (``bias_gain_per_s``),
+      on samples that passed the gate's tests below ``bias_spin_max_dps``, and while the gate stands
+      aside only above ``bias_averaging_min_dps`` (motion that is mostly fast rotation);
+    * staged start-up: for ``startup_s`` after the first sample the gate is off and the long filter is
+      a running mean (gain ``dt/t``), then the Butterworth takes over from that mean; the stage runs
+      again at the first rest (with the bias now known), after a gap and after gyro saturation.
+
+    Robustness: dt <= 0, NaN or inf skip the integration; gaps are integrated up to ``dt_max_s``; a
+    NaN/inf/zero (free fall) or saturated accelerometer sample is not used; saturated gyro samples are
+    flagged and restart the start-up stage so the accelerometer re-levels the estimate.
+    """
+
+    KIND = "tilt"
+    _COEFFICIENTS = frozenset({
+        "_tau_acc", "_tau_fast", "_gate_rad", "_mag_gate", "_hold", "_persist", "_rate_ref2", "_duty_max",
+        "_tau_duty", "_timeout", "_w_rej", "_startup", "_kb", "_spin2", "_avg_rate2", "_bclip", "_rest_g2",
+        "_rest_a2", "_rest_min", "_tau_rest", "_tau_brest", "_gsat", "_asat", "_dt_max",
+        # derived from the sample period, recomputed when it changes
+        "_coef_dt", "_bw_coef", "_k_fast", "_k_rest", "_k_brest", "_k_duty"})
+
+    def __init__(self, params: dict[str, Any] | None = None) -> None:
+        p = validate(CONFIG, params, "estimator.tilt")
+        self.params = p
+        self._tau_acc = p["tau_acc_s"]
+        self._tau_fast = p["tau_fast_s"]
+        self._gate_rad = p["gate_angle_deg"] * DEG
+        self._mag_gate = p["gate_mag_g"]
+        self._hold = p["gate_hold_s"]
+        self._persist = p["gate_persist_s"]
+        self._rate_ref2 = (p["gate_rate_ref_dps"] * DEG) ** 2
+        self._duty_max = p["gate_duty_max"]
+        self._tau_duty = p["gate_duty_tau_s"]
+        self._timeout = p["gate_timeout_s"]
+        self._w_rej = p["reject_weight"]
+        self._startup = max(p["startup_s"], 1e-9)
+        self._kb = p["bias_gain_per_s"]
+        self._spin2 = (p["bias_spin_max_dps"] * DEG) ** 2
+        self._avg_rate2 = (p["bias_averaging_min_dps"] * DEG) ** 2
+        self._bclip = p["bias_clip_dps"] * DEG
+        self._rest_g2 = (p["rest_gyro_dps"] * DEG) ** 2
+        self._rest_a2 = p["rest_acc_m_s2"] ** 2
+        self._rest_min = p["rest_min_s"]
+        self._tau_rest = p["rest_tau_s"]
+        self._tau_brest = p["bias_rest_tau_s"]
+        self._gsat = p["gyro_range_dps"] * DEG * 0.999
+        self._asat = p["acc_range_m_s2"] * 0.999
+        self._dt_max = p["dt_max_s"]
+        self._coef_dt = -1.0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything: the next sample with a usable accelerometer initialises the attitude."""
+        self._initialized = False
+        self.qg = (1.0, 0.0, 0.0, 0.0)
+        self.qa = (1.0, 0.0, 0.0, 0.0)
+        self._as = (0.0, 0.0, -G)  # long low-pass, qg frame: the gravity (specific force) estimate
+        self._bw = (0.0, 0.0, 0.0, 0.0, -G, -G, 0.0, 0.0, 0.0, 0.0, -G, -G)  # its filter states
+        self._af = (0.0, 0.0, -G)  # short low-pass, qg frame
+        self._am = (0.0, 0.0, -G)  # rest detector's long accelerometer low-pass, qg frame
+        self._gf = (0.0, 0.0, 0.0)  # short gyro low-pass, IMU frame
+        self._gm = (0.0, 0.0, 0.0)  # long gyro low-pass, IMU frame
+        self.bx = self.by = self.bz = 0.0
+        self.rate_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._t_run = 0.0
+        self._t_ok = 0.0  # how long both gate tests have passed
+        self._t_rej = 0.0  # how long the accelerometer has been rejected
+        self._t_bad = 0.0  # how long the gate tests have failed
+        self._duty = 0.0  # low-passed fraction of samples failing the gate tests
+        self._t_rest = 0.0
+        self._t_rest_total = 0.0
+        self.accepted = False
+        self.reason = "init"
+        self.rest = False
+        self.gate_angle_rad = 0.0
+        self.gate_mag_err = 0.0
+        self.samples = 0
+        self.invalid_samples = 0
+        self.rejected_samples = 0
+        self.gyro_saturated_samples = 0
+        self.gaps = 0
+
+    # ------------------------------------------------------------ outputs
+
+    @property
+    def quaternion(self) -> tuple[float, float, float, float]:
+        aw, ax, ay, az = self.qa
+        gw, gx, gy, gz = self.qg
+        return (aw * gw - ax * gx - ay * gy - az * gz, aw * gx + ax * gw + ay * gz - az * gy,
+                aw * gy - ax * gz + ay * gw + az * gx, aw * gz + ax * gy - ay * gx + az * gw)
+
+    @property
+    def pitch_rad(self) -> float:
+        return quat_to_pitch_roll(*self.quaternion)[0]
+
+    @property
+    def roll_rad(self) -> float:
+        return quat_to_pitch_roll(*self.quaternion)[1]
+
+    @property
+    def bias_rad_s(self) -> tuple[float, float, float]:
+        return (self.bx, self.by, self.bz)
+
+    @property
+    def gravity_dir(self) -> tuple[float, float, float]:
+        """Unit specific-force (up) direction in the IMU frame, as estimated."""
+        w, x, y, z = self.quaternion
+        # third row of R^T, negated: R^T (0, 0, -1)
+        return (-2.0 * (x * z - w * y), -2.0 * (y * z + w * x), -(1.0 - 2.0 * (x * x + y * y)))
+
+    def diagnostics(self) -> dict[str, Any]:
+        return {
+            "estimator": "tilt",
+            "accepted": self.accepted,
+            "reason": self.reason,
+            "rest": self.rest,
+            "gate_angle_deg": self.gate_angle_rad / DEG,
+            "gate_mag_err": self.gate_mag_err,
+            "rejected_for_s": self._t_rej,
+            "gate_duty": self._duty,
+            "bias_rad_s": self.bias_rad_s,
+            "startup": self._t_run < self._startup,
+            "samples": self.samples,
+            "invalid_samples": self.invalid_samples,
+            "rejected_samples": self.rejected_samples,
+            "gyro_saturated_samples": self.gyro_saturated_samples,
+            "gaps": self.gaps,
+        }
+
+    # ------------------------------------------------------------ the filter
+
+    def _coefs(self, dt: float) -> None:
+        # first-order low-pass gains k = dt/(tau + dt); cached because dt rarely changes
+        self._coef_dt = dt
+        self._bw_coef = self._butter(self._tau_acc, dt)
+        self._k_fast = dt / (self._tau_fast + dt)
+        self._k_rest = dt / (self._tau_rest + dt)
+        self._k_brest = dt / (self._tau_brest + dt)
+        self._k_duty = dt / (self._tau_duty + dt)
+
+    @staticmethod
+    def _butter(tau_s: float, dt: float) -> tuple[float, float, float]:
+        # second-order Butterworth by the bilinear transform, cut-off sqrt(2)/(2 pi tau) as in VQF
+        fc = math.sqrt(2.0) / (2.0 * math.pi * tau_s)
+        c = math.tan(math.pi * min(fc * dt, 0.45))
+        d = c * c + math.sqrt(2.0) * c + 1.0
+        return c * c / d, 2.0 * (c * c - 1.0) / d, (1.0 - math.sqrt(2.0) * c + c * c) / d
+
+    def _init_from(self, ax: float, ay: float, az: float) -> bool:
+        n = math.sqrt(ax * ax + ay * ay + az * az)
+        if n < 0.1 * G:
+            return False
+        vx, vy, vz = ax / n, ay / n, az / n
+        # shortest rotation taking the measured up direction onto the earth's up, (0, 0, -1)
+        c2 = 0.5 * (1.0 - vz)
+        if c2 < 1e-12:
+            self.qg = (0.0, 1.0, 0.0, 0.0)  # sensor upside down: half a turn about x
+        else:
+            c = math.sqrt(c2)
+            self.qg = (c, -0.5 * vy / c, 0.5 * vx / c, 0.0)
+        self.qa = (1.0, 0.0, 0.0, 0.0)
+        g = (0.0, 0.0, -n)
+        self._as = self._af = self._am = g
+        self._bw = (0.0, 0.0, 0.0, 0.0, -n, -n, 0.0, 0.0, 0.0, 0.0, -n, -n)
+        self._initialized = True
+        self._t_run = 0.0
+        return True
+
+    def update(self, gyr_rad_s: Sequence[float], acc_m_s2: Sequence[float], dt_s: float) -> None:
+        """One sample: strapdown step, rest detection, gate, gravity filter, inclination and bias."""
+        self.samples += 1
+        s = self._inputs(gyr_rad_s, acc_m_s2, dt_s)
+        if s is None:
+            return
+        gx, gy, gz, ax, ay, az, acc_ok, dt = s
+        w2 = self._propagate(gx, gy, gz, dt)
+        if not acc_ok:
+            self.accepted = False
+            self.reason = "invalid_acc"
+            self.rest = False
+            self._t_rest = 0.0
+            self.invalid_samples += 1
+            return
+        ex, ey, ez = self._to_inertial(ax, ay, az)
+        rest = self._detect_rest(dt)
+        startup, k, accepted, reason = self._gate(dt, w2, rest)
+        self._filter_gravity(ex, ey, ez, ax * ax + ay * ay + az * az, startup, k, accepted)
+        self._correct_inclination(reason, w2)
+        if rest:
+            self._learn_bias_at_rest(dt)
+        c = self._bclip
+        bx, by, bz = self.bx, self.by, self.bz
+        self.bx = c if bx > c else (-c if bx < -c else bx)
+        self.by = c if by > c else (-c if by < -c else by)
+        self.bz = c if bz > c else (-c if bz < -c else bz)
+
+    def _inputs(self, gyr_rad_s: Sequence[float], acc_m_s2: Sequence[float], dt_s: float,
+                ) -> tuple[float, float, float, float, float, float, bool, float] | None:
+        """Checked sample (no exception, no NaN may get into the state), or None when nothing to do."""
+        try:
+            gx, gy, gz = float(gyr_rad_s[0]), float(gyr_rad_s[1]), float(gyr_rad_s[2])
+            gyr_ok = gx - gx == 0.0 and gy - gy == 0.0 and gz - gz == 0.0
+        except (TypeError, ValueError, IndexError):
+            gx = gy = gz = 0.0
+            gyr_ok = False
+        try:
+            ax, ay, az = float(acc_m_s2[0]), float(acc_m_s2[1]), float(acc_m_s2[2])
+            acc_ok = ax - ax == 0.0 and ay - ay == 0.0 and az - az == 0.0
+        except (TypeError, ValueError, IndexError):
+            ax = ay = az = 0.0
+            acc_ok = False
+        try:
+            dt = float(dt_s)
+        except (TypeError, ValueError):
+            dt = 0.0
+        if not dt > 0.0 or dt == math.inf:
+            dt = 0.0
+        elif dt > self._dt_max:
+            dt = self._dt_max
+            self.gaps += 1
+            self._t_run = 0.0  # after a gap, re-level quickly (staged start-up again)
+        if acc_ok:
+            asat = self._asat
+            if abs(ax) >= asat or abs(ay) >= asat or abs(az) >= asat:
+                acc_ok = False  # a saturated axis: the vector is wrong
+        # (free fall is not skipped: the gravity filter averages specific force as a vector, and a
+        # moment of |a| = 0 belongs to that average; the gate's magnitude test rejects it otherwise)
+        if not self._initialized:
+            if not (acc_ok and self._init_from(ax, ay, az)):
+                self.reason = "init"
+                self.invalid_samples += 1
+                return None
+            if dt == 0.0:
+                return None
+        if dt == 0.0 or not gyr_ok:
+            self.invalid_samples += 1
+            self.accepted = False
+            self.reason = "invalid_dt" if dt == 0.0 else "invalid_gyro"
+            return None
+        if dt != self._coef_dt:
+            self._coefs(dt)
+        gsat = self._gsat
+        if abs(gx) >= gsat or abs(gy) >= gsat or abs(gz) >= gsat:
+            self.gyro_saturated_samples += 1
+            self._t_run = 0.0  # the integral is wrong now: let the accelerometer re-level it
+        return gx, gy, gz, ax, ay, az, acc_ok, dt
+
+    def _propagate(self, gx: float, gy: float, gz: float, dt: float) -> float:
+        """Gyro low-passes of the rest detector and the strapdown step of ``qg``; returns |ω|²."""
+        kf = self._k_fast
+        kr = self._k_rest
+        fx, fy, fz = self._gf
+        self._gf = (fx + kf * (gx - fx), fy + kf * (gy - fy), fz + kf * (gz - fz))
+        mx, my, mz = self._gm
+        self._gm = (mx + kr * (gx - mx), my + kr * (gy - my), mz + kr * (gz - mz))
+        # strapdown step with the bias-corrected rate (exact for a constant rate over dt)
+        wx, wy, wz = gx - self.bx, gy - self.by, gz - self.bz
+        self.rate_rad_s = (wx, wy, wz)
+        w2 = wx * wx + wy * wy + wz * wz
+        if w2 > 1e-24:
+            qw, qx, qy, qz = self.qg
+            wn = math.sqrt(w2)
+            h = 0.5 * wn * dt
+            c = math.cos(h)
+            s = math.sin(h) / wn
+            sx, sy, sz = s * wx, s * wy, s * wz
+            qw, qx, qy, qz = (qw * c - qx * sx - qy * sy - qz * sz, qw * sx + qx * c + qy * sz - qz * sy,
+                              qw * sy - qx * sz + qy * c + qz * sx, qw * sz + qx * sy - qy * sx + qz * c)
+            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            self.qg = (qw * n, qx * n, qy * n, qz * n)
+        return w2
+
+    def _to_inertial(self, ax: float, ay: float, az: float) -> tuple[float, float, float]:
+        """The accelerometer in the ``qg`` frame (v' = v + w t + u x t, t = 2 u x v), and its low-passes."""
+        qw, qx, qy, qz = self.qg
+        tx = 2.0 * (qy * az - qz * ay)
+        ty = 2.0 * (qz * ax - qx * az)
+        tz = 2.0 * (qx * ay - qy * ax)
+        ex = ax + qw * tx + qy * tz - qz * ty
+        ey = ay + qw * ty + qz * tx - qx * tz
+        ez = az + qw * tz + qx * ty - qy * tx
+        kf = self._k_fast
+        kr = self._k_rest
+        ux, uy, uz = self._af
+        self._af = (ux + kf * (ex - ux), uy + kf * (ey - uy), uz + kf * (ez - uz))
+        mx, my, mz = self._am
+        self._am = (mx + kr * (ex - mx), my + kr * (ey - my), mz + kr * (ez - mz))
+        return ex, ey, ez
+
+    def _detect_rest(self, dt: float) -> bool:
+        """Rest: short and long gyro and accelerometer low-passes agree for ``rest_min_s``."""
+        fx, fy, fz = self._gf
+        mx, my, mz = self._gm
+        ux, uy, uz = self._af
+        nx, ny, nz = self._am
+        dgx, dgy, dgz = fx - mx, fy - my, fz - mz
+        dax, day, daz = ux - nx, uy - ny, uz - nz
+        if (dgx * dgx + dgy * dgy + dgz * dgz < self._rest_g2
+                and dax * dax + day * day + daz * daz < self._rest_a2):
+            self._t_rest += dt
+        else:
+            self._t_rest = 0.0
+        rest = self._t_rest >= self._rest_min
+        if rest and self._t_rest_total > 0.0:
+            # a slow steady turn also has quiet low-passes: after the first rest the long gyro
+            # low-pass must also be near the bias learnt so far
+            dbx, dby, dbz = mx - self.bx, my - self.by, mz - self.bz
+            if dbx * dbx + dby * dby + dbz * dbz > self._rest_g2:
+                rest = False
+        self.rest = rest
+        return rest
+
+    def _gate(self, dt: float, w2: float, rest: bool) -> tuple[bool, float, bool, str]:
+        """(start-up stage, its running-mean gain, accepted, reason): the paper's T1/T2, generalised.
+
+        Tests the short low-pass: magnitude (T1) and direction against the gyro-propagated gravity.
+        """
+        sx, sy, sz = self._as
+        ux, uy, uz = self._af
+        s2 = sx * sx + sy * sy + sz * sz
+        u2 = ux * ux + uy * uy + uz * uz
+        su = math.sqrt(s2 * u2)
+        cos_ang = (sx * ux + sy * uy + sz * uz) / su if su > 0.0 else 1.0
+        mag_err = abs(math.sqrt(u2 / s2) - 1.0) if s2 > 0.0 else 0.0
+        self.gate_mag_err = mag_err
+        ang = math.acos(cos_ang) if cos_ang < 1.0 else 0.0
+        self.gate_angle_rad = ang
+        t_run = self._t_run + dt
+        self._t_run = t_run
+        k = 0.0
+        startup = t_run < self._startup
+        if startup:
+            accepted, reason = True, "startup"
+            k = dt / t_run  # running mean: the staged start-up gain
+            self._t_ok = self._hold
+        elif rest:
+            accepted, reason = True, "rest"
+        else:
+            accepted, reason = self._gate_in_motion(dt, w2, ang < self._gate_rad and mag_err < self._mag_gate,
+                                                    ang >= self._gate_rad)
+        if accepted:
+            self._t_rej = 0.0
+        else:
+            self._t_rej += dt
+            self.rejected_samples += 1
+        self.accepted = accepted
+        self.reason = reason
+        return startup, k, accepted, reason
+
+    def _gate_in_motion(self, dt: float, w2: float, good: bool, direction_failed: bool) -> tuple[bool, str]:
+        # duty cycle of failed tests: under continuous vigorous motion rejecting would leave the
+        # estimate on the gyro alone for long and would drop the peaks but keep the tails of the
+        # motion's acceleration, while the long low-pass averages such motion out unbiased
+        duty = self._duty
+        duty += self._k_duty * ((0.0 if good else 1.0) - duty)
+        self._duty = duty
+        averaging = duty > self._duty_max
+        if good or averaging:
+            self._t_bad = 0.0
+            self._t_ok += dt
+            if self._t_ok >= self._hold:
+                return True, ("averaging" if averaging else "accepted")
+            accepted, reason = False, "hold"
+        else:
+            # a brief deviation (a tap, a short jerk) is let through: the long low-pass averages a
+            # bounded motion out, while rejecting only its peak would bias the estimate. Under rotation
+            # a deviation is more likely the lever arm's centripetal/tangential acceleration, which
+            # turns with the sensor and averages out in this frame: let it persist longer, growing with
+            # the square of the rate (a translation pulse on a still carrier keeps the plain limit)
+            self._t_bad += dt
+            persist = self._persist
+            if self._rate_ref2 > 0.0:
+                persist *= 1.0 + w2 / self._rate_ref2
+            if self._t_bad < persist and self._t_ok >= self._hold:
+                return True, "accepted"
+            self._t_ok = 0.0
+            accepted = False
+            reason = "direction" if direction_failed else "magnitude"
+        if self._t_rej >= self._timeout:
+            return True, "timeout"
+        return accepted, reason
+
+    def _filter_gravity(self, ex: float, ey: float, ez: float, a2: float, startup: bool, k: float,
+                        accepted: bool) -> None:
+        """The long low-pass in the ``qg`` frame whose direction is the gravity estimate."""
+        sx, sy, sz = self._as
+        if startup and a2 < 0.01 * G * G:
+            return  # free fall during start-up: no direction to average yet
+        if startup:
+            # running mean of the samples so far; the Butterworth states follow it at steady state
+            sx += k * (ex - sx)
+            sy += k * (ey - sy)
+            sz += k * (ez - sz)
+            self._bw = (sx, sx, sy, sy, sz, sz, sx, sx, sy, sy, sz, sz)
+        else:
+            if not accepted:
+                # a rejected sample is replaced by the current estimate (weighted): the filter coasts
+                w = self._w_rej
+                ex = sx + w * (ex - sx)
+                ey = sy + w * (ey - sy)
+                ez = sz + w * (ez - sz)
+            # second-order Butterworth low-pass (direct form I): attenuates a bounded motion's
+            # acceleration with the square of its frequency, no lag against rotation in this frame
+            b0, a1, a2_ = self._bw_coef
+            x1x, x2x, x1y, x2y, x1z, x2z, y1x, y2x, y1y, y2y, y1z, y2z = self._bw
+            sx = b0 * (ex + 2.0 * x1x + x2x) - a1 * y1x - a2_ * y2x
+            sy = b0 * (ey + 2.0 * x1y + x2y) - a1 * y1y - a2_ * y2y
+            sz = b0 * (ez + 2.0 * x1z + x2z) - a1 * y1z - a2_ * y2z
+            self._bw = (ex, x1x, ey, x1y, ez, x1z, sx, y1x, sy, y1y, sz, y1z)
+        self._as = (sx, sy, sz)
+
+    def _correct_inclination(self, reason: str, w2: float) -> None:
+        """Turn ``qa``·gravity estimate onto the earth's up (0, 0, -1), fully; feed the motion bias."""
+        sx, sy, sz = self._as
+        aw, axq, ayq, azq = self.qa
+        tx = 2.0 * (ayq * sz - azq * sy)
+        ty = 2.0 * (azq * sx - axq * sz)
+        tz = 2.0 * (axq * sy - ayq * sx)
+        vx = sx + aw * tx + ayq * tz - azq * ty
+        vy = sy + aw * ty + azq * tx - axq * tz
+        vz = sz + aw * tz + axq * ty - ayq * tx
+        vn = math.sqrt(vx * vx + vy * vy + vz * vz)
+        c2 = 0.0
+        if vn > 1e-6:
+            vx, vy, vz = vx / vn, vy / vn, vz / vn
+            c2 = 0.5 * (1.0 - vz)
+        if c2 <= 1e-12:
+            return
+        cw = math.sqrt(c2)
+        cx = -0.5 * vy / cw
+        cy = 0.5 * vx / cw
+        # qa <- c ⊗ qa, c = (cw, cx, cy, 0)
+        aw, axq, ayq, azq = (cw * aw - cx * axq - cy * ayq, cw * axq + cx * aw - cy * azq,
+                             cw * ayq + cx * azq + cy * aw, cw * azq + cx * ayq - cy * axq)
+        n = 1.0 / math.sqrt(aw * aw + axq * axq + ayq * ayq + azq * azq)
+        self.qa = (aw * n, axq * n, ayq * n, azq * n)
+        # motion bias: the correction (earth frame, rad) is -R·b_err·dt, so b += -kb·R^T·δ (on samples
+        # that passed the gate's tests; under averaging the correction carries the motion's
+        # acceleration, unless the motion is mostly fast rotation, whose lever-arm acceleration turns
+        # with the sensor and averages out while the bias is well observed)
+        if self._kb > 0.0 and ((reason == "accepted" and w2 < self._spin2)
+                               or (reason == "averaging" and w2 > self._avg_rate2)):
+            dx, dy = 2.0 * cx, 2.0 * cy
+            w, x, y, z = self.quaternion
+            # R^T (dx, dy, 0): rows of R^T are the columns of R
+            kb = self._kb
+            self.bx -= kb * ((1.0 - 2.0 * (y * y + z * z)) * dx + 2.0 * (x * y + w * z) * dy)
+            self.by -= kb * (2.0 * (x * y - w * z) * dx + (1.0 - 2.0 * (x * x + z * z)) * dy)
+            self.bz -= kb * (2.0 * (x * z + w * y) * dx + 2.0 * (y * z - w * x) * dy)
+
+    def _learn_bias_at_rest(self, dt: float) -> None:
+        """Fast bias learning at rest: a running mean over the rest time so far, then ``bias_rest_tau_s``."""
+        if self._t_rest_total == 0.0:
+            # the first rest: the gravity filter so far saw the strapdown frame drift with the
+            # unknown turn-on bias, so level again (second start-up stage) with the bias learnt
+            self._t_run = 0.0
+        self._t_rest_total += dt
+        kb = self._k_brest
+        if dt / self._t_rest_total > kb:
+            kb = dt / self._t_rest_total
+        mx, my, mz = self._gm
+        self.bx += kb * (mx - self.bx)
+        self.by += kb * (my - self.by)
+        self.bz += kb * (mz - self.bz)
