@@ -1,4 +1,4 @@
-"""The one module that wires the parts together.
+"""The composition root: `build_app` is the one place the gimbal is assembled, and `GimbalApp` runs it.
 
     links --poll--> protocol --setpoint-->                 +--> protocol.tick --> links (status)
     imu.read_sample --> stabilizer.update --> motors.command
@@ -6,19 +6,33 @@
 
 `GimbalApp.step()` is one control cycle, run once per IMU sample period; it is the same in lockstep
 simulation, real-time simulation and on hardware, which differ only in the clock, the SPI bus, the
-byte transports and the motor backend handed in.
+byte transports and the motor backend handed to `build_app`.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
 
 from mavgimbal.clock import Clock
-from mavgimbal.imu_adis import fault_failure_flags
-from mavgimbal.motors import MotorCommand, MotorOutput, MotorState
-from mavgimbal.types import GimbalDeviceError, GimbalState, ImuFault, ImuFaultKind, ImuSample
+from mavgimbal.gimbal_protocol import GimbalProtocol, Outgoing
+from mavgimbal.imu_adis import SpiBus, fault_failure_flags, open_imu
+from mavgimbal.link import TlogWriter, Transport, make_links
+from mavgimbal.motors import MotorCommand, MotorOutput, MotorState, hardware_motor_output
+from mavgimbal.stabilizer import Stabilizer, StabilizerParams
+from mavgimbal.types import (
+    CarrierState,
+    GimbalDeviceError,
+    GimbalSetpoint,
+    GimbalState,
+    ImuFault,
+    ImuFaultKind,
+    ImuSample,
+)
+from mavgimbal.vehicle import Identity
 
 log = logging.getLogger("mavgimbal.app")
 
@@ -33,26 +47,113 @@ STATE_PERIOD_S = 0.01
 LINK_SERVICE_DIVISOR = 2
 
 
+# ---------------------------------------------------------------- the collaborators
+
+
+class ImuReader(Protocol):
+    """The IMU driver (`imu_adis.Adis16350`): one fresh sample or a fault per read."""
+
+    def read_sample(self) -> ImuSample | ImuFault: ...
+
+
+class MavLink(Protocol):
+    """One MAVLink link (`link.Link`): decoded messages in, messages out, its periodic duties."""
+
+    name: str
+    counters: dict[str, int]
+    tlog: TlogWriter | None
+
+    def poll(self) -> Sequence[Any]: ...
+
+    def send(self, msg: Any) -> bool: ...
+
+    def tick(self, system_status: int | None = None) -> None: ...
+
+    def carrier_state(self) -> CarrierState | None: ...
+
+    def stats(self) -> dict[str, Any]: ...
+
+    def close(self) -> None: ...
+
+
+class GimbalProtocolPort(Protocol):
+    """The gimbal protocol state machine (`gimbal_protocol.GimbalProtocol`)."""
+
+    @property
+    def setpoint(self) -> GimbalSetpoint: ...
+
+    @property
+    def system_status(self) -> int: ...
+
+    def handle(self, msg: Any, now_s: float, link_name: str | None = None) -> list[Outgoing]: ...
+
+    def tick(self, now_s: float, state: GimbalState | None) -> list[Outgoing]: ...
+
+
+class StabilizerPort(Protocol):
+    """The stabilizer (`stabilizer.Stabilizer`): joint commands from a sample, status from its state."""
+
+    def update(self, sample: ImuSample, setpoint: GimbalSetpoint, carrier: CarrierState | None,
+               joints_rad: tuple[float, float] | None) -> MotorCommand: ...
+
+    def state(self, now_s: float, setpoint: GimbalSetpoint, carrier: CarrierState | None,
+              joints_rad: tuple[float, float] | None, failure: GimbalDeviceError) -> GimbalState: ...
+
+
+# ---------------------------------------------------------------- the composition root
+
+
+def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transports: Mapping[str, Transport],
+              motors: MotorOutput | None = None) -> GimbalApp:
+    """The app from a validated config: the one place where its parts are made and connected.
+
+    `spi_bus` is the ADIS16350's bus (spidev on hardware, the simulated part's bus in simulation);
+    `transports` are the byte transports by link name (``autopilot`` first, then e.g. ``gcs``), each
+    made a `Link` with the ``link`` section's settings and one shared `Identity`; `motors=None` builds
+    the backend the ``motors`` section names, a ready `MotorOutput` is used as it is (the simulated
+    plant's ideal drivers). Raises `imu_adis.AdisError` when the IMU is unusable and
+    `link.LinkError` when the signing key or the .tlog cannot be used.
+    """
+    link_cfg = cfg["link"]
+    imu, info = open_imu(spi_bus, clock, cfg["imu"])
+    log.info("ADIS16350 ready: %s", info)
+    identity = Identity(int(link_cfg["system_id"]), int(link_cfg["component_id"]))
+    links = make_links(link_cfg, clock, dict(transports), identity)
+    protocol = GimbalProtocol.from_config(cfg["protocol"], stabilizer_cfg=cfg["stabilizer"], identity=identity)
+    stabilizer = Stabilizer(StabilizerParams(**cfg["stabilizer"]), cfg["estimator"])
+    if motors is None:
+        autopilot = links.get("autopilot")
+        if autopilot is None:
+            raise ValueError("the motor backend drives the autopilot's outputs: an 'autopilot' transport is needed")
+        motors = hardware_motor_output(cfg["motors"], clock, autopilot.send, identity=identity)
+    return GimbalApp(clock, imu, links, protocol, stabilizer, motors, identity)
+
+
+# ---------------------------------------------------------------- the app
+
+
 class GimbalApp:
-    def __init__(self, clock: Clock, imu: Any, links: dict[str, Any], protocol: Any, stabilizer: Any,
-                 motors: MotorOutput, autopilot_link: str = "autopilot") -> None:
+    def __init__(self, clock: Clock, imu: ImuReader, links: Mapping[str, MavLink], protocol: GimbalProtocolPort,
+                 stabilizer: StabilizerPort, motors: MotorOutput, identity: Identity,
+                 autopilot_link: str = "autopilot") -> None:
         self.clock = clock
         self.imu = imu
-        self.links = links
+        self.links = dict(links)
         self.protocol = protocol
         self.stabilizer = stabilizer
         self.motors = motors
+        self.identity = identity
         self.autopilot_link = autopilot_link
         self.imu_failure = GimbalDeviceError.NONE
         self.imu_faults: collections.Counter[str] = collections.Counter()
+        self.handler_errors: collections.Counter[str] = collections.Counter()  # by message type
         self.cycles = 0
         self._last_sample_s = clock.now_s()
         self._last_fault: ImuFault | None = None
         self._state: GimbalState | None = None
         self._next_state_s = 0.0
-        self._system_id: int | None = None
 
-    def _route(self, outgoing: list[Any]) -> None:
+    def _route(self, outgoing: list[Outgoing]) -> None:
         for out in outgoing:
             if out.link_name is None:
                 for link in self.links.values():
@@ -61,23 +162,23 @@ class GimbalApp:
                 self.links[out.link_name].send(out.msg)
 
     def _service_links(self, now_s: float) -> None:
+        protocol = self.protocol
         for name, link in self.links.items():
             for msg in link.poll():
-                self._route(self.protocol.handle(msg, now_s, name))
-            link.tick(getattr(self.protocol, "system_status", None))  # HEARTBEAT.system_status
-        ap = self.links.get(self.autopilot_link)
-        if ap is not None and ap.system_id != self._system_id and getattr(ap, "system_id_known", True):
-            # every link and the protocol speak as the system the autopilot belongs to, and motor
-            # commands that go through the autopilot (servo outputs) are addressed to it
-            self._system_id = ap.system_id
-            self.protocol.own_system = ap.system_id
-            if hasattr(self.motors, "target_system"):
-                self.motors.target_system = ap.system_id
-            for link in self.links.values():
-                if link is not ap and hasattr(link, "set_system_id"):
-                    link.set_system_id(ap.system_id)
+                try:
+                    self._route(protocol.handle(msg, now_s, name))
+                except Exception:  # a packet must never stop the control loop: drop it, count it
+                    self._handler_failed(link, msg)
+            link.tick(protocol.system_status)  # HEARTBEAT.system_status
 
-    def carrier_state(self) -> Any:
+    def _handler_failed(self, link: MavLink, msg: Any) -> None:
+        kind = msg.get_type()
+        link.counters["handler_errors"] += 1
+        self.handler_errors[kind] += 1
+        if self.handler_errors[kind] == 1:
+            log.exception("%s: %s could not be handled; dropped (further ones are counted)", link.name, kind)
+
+    def carrier_state(self) -> CarrierState | None:
         ap = self.links.get(self.autopilot_link)
         return ap.carrier_state() if ap is not None else None
 
@@ -122,3 +223,17 @@ class GimbalApp:
 
     def state(self) -> GimbalState | None:
         return self._state
+
+    def close(self) -> None:
+        """Close every link (saving the signing timestamp), then the shared .tlog."""
+        tlogs: dict[int, TlogWriter] = {}
+        for link in self.links.values():
+            link.close()
+            if link.tlog is not None:
+                tlogs[id(link.tlog)] = link.tlog
+        for tlog in tlogs.values():
+            with contextlib.suppress(OSError):
+                tlog.close()
+
+
+__all__ = ["GimbalApp", "GimbalProtocolPort", "ImuReader", "MavLink", "StabilizerPort", "build_app"]

@@ -31,6 +31,7 @@ from mavgimbal.link import euler_to_quat, quat_to_euler
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.schema import Key, Section, defaults
 from mavgimbal.types import GimbalDeviceError, GimbalSetpoint, GimbalState, SetpointMode, YawFrame
+from mavgimbal.vehicle import Identity
 
 log = logging.getLogger("mavgimbal.protocol")
 
@@ -184,8 +185,8 @@ class GimbalProtocol:
     """The Gimbal Protocol v2 state machine for one gimbal component. No I/O; time comes in."""
 
     def __init__(self, mode: ProtocolMode | str = ProtocolMode.STANDALONE, own_system: int = 0,
-                 own_component: int = 154, config: dict[str, Any] | None = None,
-                 **overrides: Any) -> None:
+                 own_component: int = 154, config: dict[str, Any] | None = None, *,
+                 identity: Identity | None = None, **overrides: Any) -> None:
         cfg = defaults(CONFIG)
         cfg.update(LIMIT_DEFAULTS)
         if config:
@@ -196,10 +197,9 @@ class GimbalProtocol:
         self.cfg = cfg
         self.mode = mode
         self.is_manager = mode is not ProtocolMode.DEVICE
-        self.own_system = own_system
-        self.own_component = own_component
-        if not 7 <= own_component <= 255:
-            raise ValueError(f"component id {own_component} not allowed (7-255)")
+        # our ids: a view of the component's one Identity (shared with the links when given)
+        self.identity = identity if identity is not None else Identity(own_system, own_component)
+        self.own_component = self.identity.component_id
         small = cfg["device_id_encoding"] == "small_id"
         self.advertised_id = int(cfg["small_device_id"]) if small else own_component
         self.device_msg_id = int(cfg["small_device_id"]) if (small and self.is_manager) else 0
@@ -271,12 +271,19 @@ class GimbalProtocol:
 
     @classmethod
     def from_config(cls, cfg: dict[str, Any], own_system: int = 0, own_component: int = 154,
-                    stabilizer_cfg: dict[str, Any] | None = None) -> GimbalProtocol:
+                    stabilizer_cfg: dict[str, Any] | None = None, *,
+                    identity: Identity | None = None) -> GimbalProtocol:
         """From the ``protocol`` config section; limits and max rate from the ``stabilizer`` one."""
         limits = {k: stabilizer_cfg[k] for k in LIMIT_DEFAULTS if stabilizer_cfg and k in stabilizer_cfg}
-        return cls(ProtocolMode(cfg.get("mode", "standalone")), own_system, own_component, cfg, **limits)
+        return cls(ProtocolMode(cfg.get("mode", "standalone")), own_system, own_component, cfg,
+                   identity=identity, **limits)
 
     # ------------------------------------------------------------ public state
+
+    @property
+    def own_system(self) -> int:
+        """Our system id, 0 while unknown."""
+        return self.identity.system_id
 
     @property
     def setpoint(self) -> GimbalSetpoint:
@@ -336,7 +343,7 @@ class GimbalProtocol:
     def _on_heartbeat(self, msg: Any) -> None:
         if self.own_system == 0 and msg.get_srcComponent() == 1 and \
                 msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
-            self.own_system = msg.get_srcSystem()
+            self.identity.learn(msg.get_srcSystem())
 
     def _second_manager(self, now_s: float, what: str) -> None:
         self.counters["second_manager_warnings"] += 1

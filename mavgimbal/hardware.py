@@ -13,13 +13,11 @@ import signal
 from collections.abc import Callable
 from typing import Any
 
-from mavgimbal.app import GimbalApp
-from mavgimbal.clock import MonotonicClock
-from mavgimbal.gimbal_protocol import GimbalProtocol
-from mavgimbal.imu_adis import AdisError, open_imu
-from mavgimbal.link import LinkError, make_links
-from mavgimbal.motors import MotorCommand, MotorState, hardware_motor_output
-from mavgimbal.stabilizer import Stabilizer, StabilizerParams
+from mavgimbal.app import GimbalApp, build_app
+from mavgimbal.clock import Clock, MonotonicClock
+from mavgimbal.imu_adis import AdisError, SpiBus
+from mavgimbal.link import LinkError, open_link_transports
+from mavgimbal.motors import MotorCommand, MotorState
 from mavgimbal.types import ImuFault, ImuFaultKind
 
 log = logging.getLogger("mavgimbal.hardware")
@@ -29,27 +27,27 @@ class HardwareMissing(RuntimeError):
     """What the hardware entry needs and cannot find or use; the message names it."""
 
 
-def build_app(cfg: dict[str, Any], clock: Any, bus: Any = None) -> GimbalApp:
-    """The app on hardware; `bus` replaces the spidev device (tests hand in the simulated part's bus)."""
+def open_hardware_app(cfg: dict[str, Any], clock: Clock, bus: SpiBus | None = None) -> GimbalApp:
+    """`app.build_app` with the real edges: spidev (or `bus`: tests hand in the simulated part's bus)
+    and the transports of ``link.autopilot`` / ``link.gcs``; the motor backend the config names."""
     try:
         if bus is None:
             from mavgimbal.spi_spidev import SpidevBus  # needs the `spi` extra
 
             bus = SpidevBus(cfg["imu"]["spi_device"])
-        imu, info = open_imu(bus, clock, cfg["imu"])
     except AdisError as exc:
         raise HardwareMissing(f"{exc} (imu.spi_device)") from None
-    log.info("ADIS16350 ready: %s", info)
     try:
-        links = make_links(cfg["link"], clock)
+        transports = open_link_transports(cfg["link"])
     except LinkError as exc:
-        raise HardwareMissing(f"{exc} (link.autopilot)") from None
-    autopilot = links["autopilot"]
-    protocol = GimbalProtocol.from_config(cfg["protocol"], cfg["link"]["system_id"], cfg["link"]["component_id"],
-                                          stabilizer_cfg=cfg["stabilizer"])
-    stabilizer = Stabilizer(StabilizerParams(**cfg["stabilizer"]), cfg["estimator"])
-    motors = hardware_motor_output(cfg["motors"], clock, autopilot.send, autopilot.system_id)
-    return GimbalApp(clock, imu, links, protocol, stabilizer, motors)
+        raise HardwareMissing(str(exc)) from None
+    try:
+        return build_app(cfg, clock, spi_bus=bus, transports=transports)
+    except (AdisError, LinkError) as exc:
+        for t in transports.values():
+            t.close()
+        where = "imu.spi_device" if isinstance(exc, AdisError) else "link"
+        raise HardwareMissing(f"{exc} ({where})") from None
 
 
 # A read that finds no new sample is retried after this share of the sample period, so the loop locks
@@ -76,7 +74,7 @@ def run_loop(app: GimbalApp, clock: Any, period_s: float, should_stop: Callable[
 
 def run_hardware(cfg: dict[str, Any]) -> int:
     clock = MonotonicClock()
-    app = build_app(cfg, clock)
+    app = open_hardware_app(cfg, clock)
     stop = False
 
     def _stop(signum: int, _frame: Any) -> None:
@@ -92,6 +90,5 @@ def run_hardware(cfg: dict[str, Any]) -> int:
         run_loop(app, clock, period_s, lambda: stop)
     finally:
         app.motors.command(MotorCommand(MotorState.HOLD))
-        for link in app.links.values():
-            link.close()
+        app.close()
     return 0

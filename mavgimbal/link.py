@@ -47,15 +47,15 @@ from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.rotations import euler_to_quat, quat_to_euler  # MAVLink's Z-Y-X, Hamilton (w, x, y, z)
 from mavgimbal.schema import Key, Section
 from mavgimbal.types import CarrierState
+from mavgimbal.vehicle import MAV_COMP_ID_GIMBAL, Identity
 
 log = logging.getLogger("mavgimbal.link")
 
-__all__ = ["CONFIG", "ByteTransport", "Identity", "Link", "LinkError", "Signing", "TlogWriter", "Transport",
-           "euler_to_quat", "make_links", "memory_pipe", "open_transport", "quat_to_euler"]
+__all__ = ["CONFIG", "ByteTransport", "Link", "LinkError", "Signing", "TlogWriter", "Transport",
+           "euler_to_quat", "make_links", "memory_pipe", "open_link_transports", "open_transport",
+           "quat_to_euler"]
 
 NAN = float("nan")
-MAV_COMP_ID_GIMBAL = 154
-MAV_COMP_ID_AUTOPILOT1 = 1
 
 CONFIG: Section = {
     "autopilot": Key("udpin:0.0.0.0:14540", "connection to the flight controller: a serial device "
@@ -123,7 +123,7 @@ class Transport(Protocol):
         ...
 
 
-ByteTransport = Transport  # the spine's name for it
+ByteTransport = Transport  # the name the simulated peers use
 
 _MAX_READ_BYTES = 65536  # one poll never reads more than this (bounded work per cycle)
 
@@ -645,41 +645,6 @@ class TlogWriter:
             self._f.close()
 
 
-# ---------------------------------------------------------------- identity
-
-
-class Identity:
-    """Our system id, shared by all links of the component (it is learned on the autopilot link)."""
-
-    def __init__(self, system_id: int = 0, component_id: int = MAV_COMP_ID_GIMBAL) -> None:
-        if not 0 <= system_id <= 255:
-            raise LinkError(f"system id {system_id} out of range 0-255")
-        if not 7 <= component_id <= 255:
-            raise LinkError(f"component id {component_id} not allowed (7-255; 154 = MAV_COMP_ID_GIMBAL)")
-        self.configured = system_id != 0
-        self.system_id = system_id  # 0 until known
-        self.component_id = component_id
-        self.fallback = False  # sysid 1 used because no autopilot spoke within sysid_wait_s
-
-    @property
-    def known(self) -> bool:
-        return self.system_id != 0
-
-    @property
-    def effective_system_id(self) -> int:
-        return self.system_id or 1
-
-    def learn(self, sysid: int) -> bool:
-        if self.configured or (self.system_id == sysid and not self.fallback):
-            return False
-        changed = self.system_id != sysid
-        self.system_id = sysid
-        self.fallback = False
-        if changed:
-            log.info("system id %d learned from the autopilot's HEARTBEAT", sysid)
-        return changed
-
-
 # ---------------------------------------------------------------- the link
 
 
@@ -763,7 +728,7 @@ class Link:
             "not_for_us": 0, "own_echo": 0, "unsigned_rejected": 0, "bad_signature_rejected": 0,
             "signed_ok": 0, "held_no_sysid": 0, "send_errors": 0, "read_errors": 0, "link_lost": 0,
             "reconnects": 0, "transport_reopened": 0, "autopilot_state_requests": 0, "attitude_requests": 0,
-            "encode_errors": 0,
+            "encode_errors": 0, "handler_errors": 0,
         }
         self._polled = False
         self._next_heartbeat = 0.0
@@ -799,13 +764,6 @@ class Link:
     def system_id_known(self) -> bool:
         """True once the system id is configured, learned, or fallen back to 1."""
         return self.identity.known
-
-    def set_system_id(self, sysid: int) -> None:
-        """Adopt the system id another link learned (the app shares it across its links)."""
-        if sysid and not self.identity.configured and sysid != self.identity.system_id:
-            self.identity.system_id = sysid
-            self.identity.fallback = False
-            self._tx.srcSystem = sysid
 
     def _may_send(self, now: float) -> bool:
         ident = self.identity
@@ -1200,19 +1158,36 @@ class Link:
             self.transport.close()
 
 
-def make_links(cfg: dict[str, Any], clock: Clock,
-               opener: Callable[[str, int], Transport] = open_transport) -> dict[str, Link]:
-    """The app's links from the ``link`` config section: "autopilot" and (if set) "gcs", sharing one
-    identity, signing state and .tlog."""
-    identity = Identity(int(cfg.get("system_id", 0)), int(cfg.get("component_id", MAV_COMP_ID_GIMBAL)))
-    signing = Signing.from_config(cfg.get("signing") or {})
-    tlog = TlogWriter(cfg["tlog"], clock) if cfg.get("tlog") else None
-    links: dict[str, Link] = {}
+LINK_NAMES = ("autopilot", "gcs")  # the connection keys of the ``link`` section, in service order
+
+
+def open_link_transports(cfg: dict[str, Any],
+                         opener: Callable[[str, int], Transport] = open_transport) -> dict[str, Transport]:
+    """The byte transports named by the ``link`` section (``autopilot`` and, if set, ``gcs``).
+
+    A connection that cannot be opened raises `LinkError` naming its key; what was already opened is
+    closed again."""
     baud = int(cfg.get("baud", 115200))
-    for name in ("autopilot", "gcs"):
+    out: dict[str, Transport] = {}
+    for name in LINK_NAMES:
         conn = cfg.get(name)
         if not conn:
             continue
-        links[name] = Link(opener(conn, baud), clock, name=name, identity=identity, signing=signing,
-                           tlog=tlog, config=cfg)
-    return links
+        try:
+            out[name] = opener(conn, baud)
+        except LinkError as exc:
+            for t in out.values():
+                with contextlib.suppress(OSError):
+                    t.close()
+            raise LinkError(f"{exc} (link.{name})") from None
+    return out
+
+
+def make_links(cfg: dict[str, Any], clock: Clock, transports: dict[str, Transport],
+               identity: Identity) -> dict[str, Link]:
+    """One `Link` per transport, all with the ``link`` section's settings and sharing one identity,
+    signing state and .tlog."""
+    signing = Signing.from_config(cfg.get("signing") or {})
+    tlog = TlogWriter(cfg["tlog"], clock) if cfg.get("tlog") else None
+    return {name: Link(transport, clock, name=name, identity=identity, signing=signing, tlog=tlog, config=cfg)
+            for name, transport in transports.items()}

@@ -20,7 +20,10 @@ from __future__ import annotations
 import enum
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
+
+if TYPE_CHECKING:
+    from mavgimbal.vehicle import Identity
 
 
 class MotorState(enum.Enum):
@@ -48,12 +51,13 @@ class MotorOutput(Protocol):
 
 
 def hardware_motor_output(motors_config: dict[str, Any], clock: Any, send: Callable[[Any], None],
-                          target_system: int = 1) -> MotorOutput:
+                          target_system: int = 1, *, identity: Identity | None = None) -> MotorOutput:
     """The hardware backend named by the config's `motors` section (`backend`, `servo`).
 
-    `send` takes the pymavlink messages for the autopilot (its link's `send`).
+    `send` takes the pymavlink messages for the autopilot (its link's `send`); they are addressed to
+    `identity`'s system (the autopilot's) when given, else to `target_system`.
     """
     from mavgimbal.servo_output import ServoOutput, ServoParams  # the backend imports this module
 
     params = ServoParams.from_config(motors_config["servo"], motors_config["backend"])
-    return ServoOutput(params, clock, send, target_system)
+    return ServoOutput(params, clock, send, target_system, identity=identity)

@@ -36,12 +36,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mavgimbal.clock import Clock
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.motors import MotorCommand, MotorState
 from mavgimbal.schema import ConfigError, Key, Section
+
+if TYPE_CHECKING:
+    from mavgimbal.vehicle import Identity
 
 # the values of the config's motors.backend
 ARDUPILOT = "ardupilot-servo"
@@ -173,15 +176,18 @@ class ServoOutput:
     """`motors.MotorOutput` over the autopilot's servo outputs.
 
     `send` takes each pymavlink message (the app passes its autopilot link's `send`);
-    `target_system` is the autopilot's system id and may be changed once the link has discovered it.
+    the commands are addressed to the autopilot: our own system (`identity`, shared with the links, read
+    at each send), or the fixed `target_system` when no identity is given.
     """
 
     def __init__(self, params: ServoParams, clock: Clock, send: Callable[[Any], None], target_system: int = 1,
-                 initial_angles_rad: tuple[float, float] = (0.0, 0.0)) -> None:
+                 initial_angles_rad: tuple[float, float] = (0.0, 0.0), *,
+                 identity: Identity | None = None) -> None:
         self.p = params
         self.clock = clock
         self.send = send
-        self.target_system = target_system
+        self._target_system = target_system
+        self.identity = identity
         self.state = MotorState.OFF
         self.pitch_rad = params.pitch.clamp(initial_angles_rad[0])
         self.yaw_rad = params.yaw.clamp(initial_angles_rad[1])
@@ -192,6 +198,10 @@ class ServoOutput:
         self._sent: dict[str, int | None] = {"pitch": None, "yaw": None}  # pulse widths last sent, 0 = off
         self._sent_at_s: dict[str, float] = {"pitch": -math.inf, "yaw": -math.inf}
         self.messages_sent = 0
+
+    @property
+    def target_system(self) -> int:
+        return self.identity.effective_system_id if self.identity is not None else self._target_system
 
     # ------------------------------------------------------------ MotorOutput
 

@@ -27,13 +27,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mavgimbal import config as config_mod
-from mavgimbal.app import GimbalApp
+from mavgimbal.app import build_app
 from mavgimbal.clock import MonotonicClock, SimClock
-from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
-from mavgimbal.imu_adis import Adis16350
-from mavgimbal.link import Link, LinkError, memory_pipe, open_transport
+from mavgimbal.gimbal_protocol import ProtocolMode
+from mavgimbal.link import LinkError, Transport, memory_pipe, open_transport
 from mavgimbal.rotations import wrap_pi
-from mavgimbal.stabilizer import Stabilizer, StabilizerParams
 from mavgimbal.types import SetpointMode, YawFrame
 from sitl.adis16350 import SimulatedAdis16350
 from sitl.autopilot import SimulatedAutopilot
@@ -148,12 +146,11 @@ class Simulation:
         else:
             ap_end, app_end = memory_pipe()
             self.autopilot = SimulatedAutopilot(ap_end, boot_s=clock.now_s())
-        link_cfg = cfg["link"]
-        links = {"autopilot": Link(app_end, clock, link_cfg["system_id"], link_cfg["component_id"], "autopilot")}
+        transports: dict[str, Transport] = {"autopilot": app_end}
         if options.realtime and options.gcs:
             gcs_end = open_transport(options.gcs)
             self._closers.append(gcs_end.close)
-            links["gcs"] = Link(gcs_end, clock, link_cfg["system_id"], link_cfg["component_id"], "gcs")
+            transports["gcs"] = gcs_end
 
         self.ground_station: SimulatedGroundStation | None = None
         commanded = (self.target_pitch_deg, self.target_yaw_deg, self.target_yaw_earth) != (0.0, 0.0, False)
@@ -161,33 +158,18 @@ class Simulation:
             gs_end, app_gs_end = memory_pipe()
             self.ground_station = SimulatedGroundStation(gs_end)
             self.ground_station.plan_pitchyaw(0.5, self.target_pitch_deg, self.target_yaw_deg, self.target_yaw_earth)
-            links["sim-gcs"] = Link(app_gs_end, clock, link_cfg["system_id"], link_cfg["component_id"], "sim-gcs")
+            transports["sim-gcs"] = app_gs_end
 
-        # the optional .tlog and MAVLink 2 signing of the link config apply to every link of the app
-        from mavgimbal.link import Signing, TlogWriter
-
-        signing = Signing.from_config(link_cfg.get("signing") or {})
-        tlog = TlogWriter(link_cfg["tlog"], clock) if link_cfg.get("tlog") else None
-        for link in links.values():
-            link.signing, link.tlog = signing, tlog
-        if tlog is not None:
-            self._closers.append(tlog.close)
-        if signing is not None:
-            self._closers.append(signing.save)
-
-        imu_cfg = cfg["imu"]
-        driver = Adis16350(self.sensor.bus, clock)
-        driver.initialize(sample_rate_hz=imu_cfg["sample_rate_hz"], filter_taps=imu_cfg["filter_taps"],
-                          gyro_range_dps=imu_cfg["gyro_range_dps"])
-        st = cfg["stabilizer"]
-        protocol_cfg = dict(cfg["protocol"])
         if options.protocol_mode is not None:
-            protocol_cfg["mode"] = ProtocolMode(options.protocol_mode).value
-        self.protocol_mode = ProtocolMode(protocol_cfg["mode"])
-        protocol = GimbalProtocol.from_config(protocol_cfg, link_cfg["system_id"], link_cfg["component_id"],
-                                              stabilizer_cfg=st)
-        self.stabilizer = Stabilizer(StabilizerParams(**st), cfg["estimator"])
-        self.app = GimbalApp(clock, driver, links, protocol, self.stabilizer, SimulatedMotors(self.plant))
+            cfg = {**cfg, "protocol": {**cfg["protocol"], "mode": ProtocolMode(options.protocol_mode).value}}
+            self.config = cfg
+        self.protocol_mode = ProtocolMode(cfg["protocol"]["mode"])
+        # the product's own assembly: the simulated part's SPI bus, the simulated transports and the
+        # plant's motor drivers in place of spidev, serial/UDP connections and the configured backend
+        self.app = build_app(cfg, clock, spi_bus=self.sensor.bus, transports=transports,
+                             motors=SimulatedMotors(self.plant))
+        self._closers.insert(0, self.app.close)
+        self.stabilizer = self.app.stabilizer
 
         self.los_pitch = _Stats()
         self.los_heading = _Stats()

@@ -1,4 +1,4 @@
-"""The hardware entry's app (`mavgimbal.hardware.build_app`) with the simulated ADIS16350's bus in place
+"""The hardware entry's app (`mavgimbal.hardware.open_hardware_app`) with the simulated ADIS16350's bus in place
 of spidev and a simulated autopilot on loopback UDP: it configures the part, finds the autopilot, and
 drives the servo outputs through it (MAV_CMD_DO_SET_SERVO)."""
 
@@ -8,7 +8,7 @@ import pytest
 
 from mavgimbal import config
 from mavgimbal.clock import MonotonicClock
-from mavgimbal.hardware import HardwareMissing, build_app, run_loop
+from mavgimbal.hardware import HardwareMissing, open_hardware_app, run_loop
 from mavgimbal.link import open_transport
 from mavgimbal.mavlink_dialect import mavlink
 from sitl.adis16350 import SimulatedAdis16350
@@ -29,7 +29,7 @@ def test_hardware_app_drives_servos_through_the_autopilot() -> None:
     ap_transport = open_transport(f"udpout:127.0.0.1:{port}")
     autopilot = SimulatedAutopilot(ap_transport, system_id=7, boot_s=clock.now_s())
     autopilot.keep_received = True
-    app = build_app(cfg, clock, bus=sensor.bus)
+    app = open_hardware_app(cfg, clock, bus=sensor.bus)
     motion = still()
     duration_s = 3.0
     end = clock.now_s() + duration_s
@@ -37,8 +37,7 @@ def test_hardware_app_drives_servos_through_the_autopilot() -> None:
         run_loop(app, clock, 1.0 / 819.2, lambda: clock.now_s() >= end,
                  before_cycle=lambda now: autopilot.step(now, motion.truth(now)))
     finally:
-        for link in app.links.values():
-            link.close()
+        app.close()
         ap_transport.close()
     assert app.links["autopilot"].system_id == 7  # learned from the autopilot's HEARTBEAT
     servo = [m for m in autopilot.received
@@ -60,4 +59,4 @@ def test_unusable_spi_device_is_named() -> None:
     cfg = config.default_config()
     cfg["imu"]["spi_device"] = "/dev/spidev9.9"
     with pytest.raises(HardwareMissing, match="/dev/spidev9.9"):
-        build_app(cfg, MonotonicClock())
+        open_hardware_app(cfg, MonotonicClock())

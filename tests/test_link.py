@@ -20,7 +20,6 @@ from mavgimbal.clock import SimClock
 from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
 from mavgimbal.link import (
     CONFIG,
-    Identity,
     Link,
     LinkError,
     Signing,
@@ -31,6 +30,7 @@ from mavgimbal.link import (
 )
 from mavgimbal.mavlink_dialect import mavutil
 from mavgimbal.schema import ConfigError, validate
+from mavgimbal.vehicle import Identity
 from tests.mavpeer import NAN, GimbalSide, Peer, frames, gimbal_state, m, on_wire
 
 MODES = [ProtocolMode.STANDALONE, ProtocolMode.DEVICE, ProtocolMode.MANAGER_WITH_PX4_CLIENT]
@@ -124,7 +124,7 @@ def test_s03_component_id_default_configurable_never_0_to_6():
         side.run(1.5, each=lambda out=out, far=far: out.extend(far.read()))
         assert {f[6] for f in frames(bytes(out))} == {c}
     for bad in range(0, 7):
-        with pytest.raises(LinkError):
+        with pytest.raises(ValueError):
             Identity(1, bad)
         with pytest.raises(ConfigError):
             validate(CONFIG, {"component_id": bad})
