@@ -400,7 +400,7 @@ def write_plots(traces: dict[str, dict[str, np.ndarray]], out: Path) -> list[Pat
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     colors = {"gyro": "red", "accel": "green", "paper": "#b3006b", "kalman": "blue", "tilt": "black",
-              "mahony": "grey"}
+              "gimbal": "grey", "mahony": "cyan"}
     for i, (name, tr) in enumerate(traces.items(), 1):
         fig, (ax, ax_err) = plt.subplots(2, 1, figsize=(10, 7), sharex=True,
                                          gridspec_kw={"height_ratios": [3, 2]})

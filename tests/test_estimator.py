@@ -417,3 +417,130 @@ def test_mahony_catches_a_horizontal_push_by_the_direction_test():
     for _ in range(int(1.0 / DT)):
         no_direction_test.update((0.0, 0.0, 0.0), push, DT)
     assert abs(no_direction_test.roll_rad) > D(3.0)
+
+
+# ---------------------------------------------------------------- the paper's claims, any seed
+
+
+@pytest.fixture(scope="module")
+def table1():
+    """Pitch RMSE of Table 1's methods over the full 60 s experiments (seed SEED)."""
+    from mavgimbal.estimation.evaluate import method_pitch
+
+    out = {}
+    for name in EXPERIMENTS:
+        b = generate_imu(experiment(name, pulse_seed=SEED), seed=SEED)
+        out[name] = {m: _rmse_deg(method_pitch(m, b.gyr_rad_s, b.acc_m_s2, b.dt_s), b.truth.pitch_rad)
+                     for m in ("gyro", "accel", "paper", "kalman")}
+    return out
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_paper_compensation_beats_gyro_only_and_the_accelerometer(table1, name):
+    # the paper's §4 conclusion, in every experiment: compensated output below the gyro's and the
+    # accelerometer's own
+    r = table1[name]
+    assert r["paper"] < r["gyro"]
+    assert r["paper"] < r["accel"]
+
+
+def test_paper_compensation_is_comparable_with_the_honest_kalman_at_rest(table1):
+    # Figure 8d: with no motion the compensation "can achieve a similar effect" as the Kalman filter;
+    # both remove the drift (far below the gyro's) and end within a fraction of a degree of each other
+    r = table1["experiment1"]
+    assert abs(r["paper"] - r["kalman"]) < 0.3
+    assert max(r["paper"], r["kalman"]) < r["gyro"] / 3.0
+
+
+def _settled_paper(params=None, n=200):
+    est = PaperEstimator(params)
+    for _ in range(n):
+        est.update((0.0, 0.0, 0.0), (0.0, 0.0, -GRAVITY_M_S2), 1 / 819.2)
+    return est
+
+
+def test_paper_t1_gate_rejects_a_single_sample_beyond_t1():
+    est = _settled_paper()
+    assert est.accepted and est.reason == "accepted"
+    before = est.pitch_rad
+    # one sample at 1.2 g, tilted 10° (T1 = 0.1 g): the compensation does not run on it
+    g = 1.2 * GRAVITY_M_S2
+    est.update((0.0, 0.0, 0.0), (g * math.sin(10 * DEG), 0.0, -g * math.cos(10 * DEG)), 1 / 819.2)
+    assert not est.accepted and est.reason == "t1" and est.a1_g == pytest.approx(0.2, abs=1e-9)
+    assert est.pitch_rad == before
+    # just inside T1 it does (the mean over N samples is still below T2)
+    g = 1.09 * GRAVITY_M_S2
+    est.update((0.0, 0.0, 0.0), (g * math.sin(10 * DEG), 0.0, -g * math.cos(10 * DEG)), 1 / 819.2)
+    assert est.accepted and est.pitch_rad > before
+
+
+def test_paper_t2_gate_needs_n_samples_whose_mean_is_below_t2():
+    n = 82
+    est = PaperEstimator()
+    est.update((0.0, 0.0, 0.0), (0.0, 0.0, -GRAVITY_M_S2), 1 / 819.2)  # initialises
+    for i in range(n - 1):  # fewer than N samples seen: T2 cannot pass yet
+        est.update((0.0, 0.0, 0.0), (0.0, 0.0, -GRAVITY_M_S2), 1 / 819.2)
+        assert est.reason == "t2", i
+    est.update((0.0, 0.0, 0.0), (0.0, 0.0, -GRAVITY_M_S2), 1 / 819.2)
+    assert est.reason == "accepted"
+    # every sample 0.08 g off (inside T1 = 0.1) but the N-sample mean climbs past T2 = 0.05: rejected
+    g = 1.08 * GRAVITY_M_S2
+    reasons = []
+    for _ in range(n):
+        est.update((0.0, 0.0, 0.0), (0.0, 0.0, -g), 1 / 819.2)
+        reasons.append(est.reason)
+    k = reasons.index("t2")
+    assert 0.05 * n / 0.08 - 2 <= k <= 0.05 * n / 0.08 + 2  # when the mean crosses T2
+    assert set(reasons[k:]) == {"t2"} and est.a2_g == pytest.approx(0.08, abs=1e-9)
+
+
+def test_paper_clamp_restricts_the_compensation_angle():
+    # the gyro says level, the accelerometer 20° nose-up: each sample moves the angle by gain·clamp,
+    # not gain·20°, until the difference is inside the clamp
+    est = _settled_paper({"filter_tau_s": 0.0, "bias_gain": 0.0})
+    acc = (GRAVITY_M_S2 * math.sin(20 * DEG), 0.0, -GRAVITY_M_S2 * math.cos(20 * DEG))
+    p0 = est.pitch_rad
+    est.update((0.0, 0.0, 0.0), acc, 1 / 819.2)
+    assert est.pitch_rad - p0 == pytest.approx(0.002 * 5.0 * DEG, rel=1e-9)
+    unclamped = _settled_paper({"filter_tau_s": 0.0, "bias_gain": 0.0, "clamp_deg": 90.0})
+    unclamped.update((0.0, 0.0, 0.0), acc, 1 / 819.2)
+    assert unclamped.pitch_rad - p0 == pytest.approx(0.002 * 20.0 * DEG, rel=1e-6)
+
+
+def test_kalman_is_equations_23_to_27_in_matrix_form():
+    from mavgimbal.estimation.kalman import _Kalman2
+
+    rng = np.random.default_rng(SEED)
+    q_angle, q_bias, r = 0.00125, 2.25e-6, 4.6
+    k2 = _Kalman2(q_angle, q_bias, r)
+    k2.p00, k2.p11 = r, 0.25
+    x = np.array([0.0, 0.0])
+    P = np.diag([r, 0.25])
+    H = np.array([[1.0, 0.0]])
+    for _ in range(500):
+        dt = float(rng.uniform(0.5, 2.0)) / 819.2
+        u = float(rng.normal(0.3, 1.0))
+        y = float(rng.normal(2.0, 2.0))
+        A = np.array([[1.0, -dt], [0.0, 1.0]])
+        B = np.array([dt, 0.0])
+        Q = np.diag([q_angle, q_bias]) * dt
+        x = A @ x + B * u  # eq. 23
+        P = A @ P @ A.T + Q  # eq. 24
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + r)  # eq. 25
+        x = x + (K * (y - H @ x)).ravel()  # eq. 26
+        P = (np.eye(2) - K @ H) @ P  # eq. 27
+        k2.predict(u, dt)
+        k2.correct(y)
+        assert np.allclose([k2.angle, k2.bias], x, rtol=1e-9, atol=1e-12)
+        assert np.allclose([[k2.p00, k2.p01], [k2.p10, k2.p11]], P, rtol=1e-9, atol=1e-15)
+
+
+def test_kalman_noise_defaults_are_the_sensors():
+    p = make_estimator("kalman").params
+    assert p["r_measure"] == pytest.approx(4.60, abs=0.01)  # (asin(1.85 mg * sqrt(409.6)) in deg)^2
+    assert p["q_angle"] == pytest.approx(0.05 ** 2 / 2)
+    assert p["q_bias"] == pytest.approx(0.015 ** 2 / 100)
+    # and the simulated sensor's accelerometer angle really has that variance at rest
+    b = generate_imu(experiment("experiment1"), seed=SEED, duration_s=20.0)
+    acc_pitch = np.degrees(np.arcsin(b.acc_m_s2[:, 0] / np.linalg.norm(b.acc_m_s2, axis=1)))
+    assert np.var(acc_pitch - np.degrees(b.truth.pitch_rad)) == pytest.approx(p["r_measure"], rel=0.1)

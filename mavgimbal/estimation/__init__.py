@@ -8,8 +8,10 @@
            Q and R from the ADIS16350's noise
 ``tilt``   :mod:`.tilt`: gravity direction with three-axis bias, a gated inertial-frame accelerometer
            low-pass, rest detection, staged start-up
-``mahony`` :mod:`.mahony`: the stabilizer's default, a Mahony filter on the gravity vector with a gated
-           accelerometer
+``gimbal`` :mod:`.gimbal`: the stabilizer's default, the tilt filter with the defaults of a
+           stabilized camera's IMU (a strict gate, bias learnt from the inclination correction)
+``mahony`` :mod:`.mahony`: a Mahony filter on the gravity vector with a gated accelerometer (the
+           stabilizer's earlier default)
 ========== =============================================================================================
 
 ``make_estimator(name, section)`` builds one from its config section (``estimator.<name>``; None: the
@@ -22,7 +24,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from mavgimbal.estimation import gyro, kalman, mahony, paper, tilt
+from mavgimbal.estimation import gimbal, gyro, kalman, mahony, paper, tilt
 from mavgimbal.estimation.common import (
     AttitudeEstimator,
     BatchResult,
@@ -32,6 +34,7 @@ from mavgimbal.estimation.common import (
     quats_to_pitch_roll,
     run_batch,
 )
+from mavgimbal.estimation.gimbal import GimbalEstimator
 from mavgimbal.estimation.gyro import GyroEstimator
 from mavgimbal.estimation.kalman import KalmanEstimator
 from mavgimbal.estimation.mahony import MahonyEstimator
@@ -40,7 +43,7 @@ from mavgimbal.estimation.tilt import TiltEstimator
 from mavgimbal.schema import Section
 
 __all__ = ["CONFIG", "DEFAULT", "ESTIMATORS", "PEERS", "AttitudeEstimator", "BatchResult", "EstimatorBase",
-           "EstimatorState", "GyroEstimator", "KalmanEstimator", "MahonyEstimator", "PaperEstimator",
+           "EstimatorState", "GimbalEstimator", "GyroEstimator", "KalmanEstimator", "MahonyEstimator", "PaperEstimator",
            "TiltEstimator", "make_estimator", "quat_to_pitch_roll", "quats_to_pitch_roll", "run_batch"]
 
 ESTIMATORS: dict[str, type[EstimatorBase]] = {
@@ -48,11 +51,12 @@ ESTIMATORS: dict[str, type[EstimatorBase]] = {
     "paper": PaperEstimator,
     "kalman": KalmanEstimator,
     "tilt": TiltEstimator,
+    "gimbal": GimbalEstimator,
     "mahony": MahonyEstimator,
 }
 
 #: the stabilizer's default estimator (``stabilizer.estimator``)
-DEFAULT = "mahony"
+DEFAULT = "gimbal"
 
 #: third-party estimators ``replay`` runs next to ours, with the package each needs (the 'bench' extra)
 PEERS: dict[str, str] = {"ahrs-mahony": "ahrs", "ahrs-madgwick": "ahrs", "vqf": "vqf", "imufusion": "imufusion"}
@@ -63,6 +67,7 @@ CONFIG: Section = {
     "paper": paper.CONFIG,
     "kalman": kalman.CONFIG,
     "tilt": tilt.CONFIG,
+    "gimbal": gimbal.CONFIG,
     "mahony": mahony.CONFIG,
 }
 

@@ -209,10 +209,10 @@ def replay(rec: Recording, names: list[str], progress: Callable[[str], None] | N
 
 # ---------------------------------------------------------------- the paper's Table 1 methods
 
-METHODS = ("gyro", "accel", "paper", "kalman", "tilt", "mahony")
+METHODS = ("gyro", "accel", "paper", "kalman", "tilt", "gimbal")
 LABELS = {"gyro": "Gyro output", "accel": "Accelerometer output", "paper": "Compensate output",
           "kalman": "Kalman filtering output (Q, R: the sensor's noise)", "tilt": "Tilt (ours)",
-          "mahony": "Mahony (the stabilizer's default)"}
+          "gimbal": "Gimbal (ours, the stabilizer's default)", "mahony": "Mahony"}
 
 
 def accel_pitch(acc: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:

@@ -97,6 +97,7 @@ class TiltEstimator(EstimatorBase):
     """
 
     KIND = "tilt"
+    SECTION: Section = CONFIG  # the config section (its defaults); a subclass may bring other defaults
     _COEFFICIENTS = frozenset({
         "_tau_acc", "_tau_fast", "_gate_rad", "_mag_gate", "_hold", "_persist", "_rate_ref2", "_duty_max",
         "_tau_duty", "_timeout", "_w_rej", "_startup", "_kb", "_spin2", "_avg_rate2", "_bclip", "_rest_g2",
@@ -105,7 +106,7 @@ class TiltEstimator(EstimatorBase):
         "_coef_dt", "_bw_coef", "_k_fast", "_k_rest", "_k_brest", "_k_duty"})
 
     def __init__(self, params: dict[str, Any] | None = None) -> None:
-        p = validate(CONFIG, params, "estimator.tilt")
+        p = validate(self.SECTION, params, f"estimator.{self.KIND}")
         self.params = p
         self._tau_acc = p["tau_acc_s"]
         self._tau_fast = p["tau_fast_s"]
@@ -195,7 +196,7 @@ class TiltEstimator(EstimatorBase):
 
     def diagnostics(self) -> dict[str, Any]:
         return {
-            "estimator": "tilt",
+            "estimator": self.KIND,
             "accepted": self.accepted,
             "reason": self.reason,
             "rest": self.rest,
