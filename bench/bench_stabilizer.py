@@ -8,8 +8,8 @@
    overshoot, 2 % settling time. The setpoint shaper limits the slew (defaults 90°/s, 360°/s²), so
    the fastest possible 30° move takes 30/90 + 90/360 = 0.583 s; that bound is printed alongside.
 3. Line-of-sight drift over 10 simulated minutes of still carrier, level camera: gyro integration only
-   versus the accelerometer drift compensation (`estimator: gyro` vs the default `mahony`, and issue 4's
-   `tilt` for comparison); drift = least-squares
+   versus the accelerometer drift compensation (`estimator: gyro` vs the default `gimbal`, and `tilt`
+   and `mahony` for comparison); drift = least-squares
    slope of the LOS pitch error after the first 10 s, in °/min. Target: ≤ 0.05°/min compensated.
 4. Cost of one control cycle (estimator + stabilizer, i.e. `Stabilizer.update`), µs and share of the
    1.2207 ms sample period, and of the whole closed loop (world + app).
@@ -113,7 +113,8 @@ def step_response(seed: int) -> None:
 def drift(seed: int, quick: bool) -> None:
     minutes = 2.0 if quick else 10.0
     print(f"3. line-of-sight drift, still carrier, level camera, {minutes:.0f} simulated minutes")
-    for label, est in (("gyro only", "gyro"), ("compensated", "mahony"), ("issue-4 tilt", "tilt")):
+    for label, est in (("gyro only", "gyro"), ("compensated (gimbal)", "gimbal"), ("tilt", "tilt"),
+                       ("mahony", "mahony")):
         sim = Simulation(SimOptions(scenario="still", duration_s=minutes * 60.0, seed=seed,
                                     config=_cfg(estimator=est), settle_s=10.0))
         ts: list[float] = []

@@ -224,3 +224,23 @@ def test_experiments_help_is_plain_text():
     r = run_cli("experiments", "--help", timeout=60.0)
     assert r.returncode == 0 and "Table 1" in r.stdout
     assert "``" not in r.stdout and ":mod:" not in r.stdout and ":data:" not in r.stdout
+
+
+def test_closed_loop_default_estimator_holds_the_line_of_sight_through_acceleration_pulses():
+    # the stabilizer's default estimator in the whole closed loop (experiment 3: the carrier's
+    # acceleration pulses, no rotation): far below gyro-only, and well inside a degree
+    import os
+
+    from mavgimbal.config import default_config
+    from mavgimbal.estimation import DEFAULT
+    from sitl.simulation import SimOptions, Simulation
+
+    seed = int(os.environ.get("MAVGIMBAL_TEST_SEED", "3"))
+    rms = {}
+    for est in (DEFAULT, "gyro"):
+        cfg = default_config()
+        cfg["stabilizer"]["estimator"] = est
+        s = Simulation(SimOptions(scenario="experiment3", duration_s=30.0, seed=seed, config=cfg)).run()
+        rms[est] = s["los_error_deg"]["pitch"]["rms"]
+    assert rms[DEFAULT] < 0.6
+    assert rms[DEFAULT] < rms["gyro"]

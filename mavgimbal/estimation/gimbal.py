@@ -5,7 +5,7 @@ bias), different defaults, because the motion it sees is different: on the gimba
 removes the lever arm's acceleration (from the autopilot's rates) and holds the camera inertially
 still, so whatever acceleration is left is the carrier's translation, which the gate must reject
 outright. Hand-held recordings (BROAD) move all the time, and there ``tilt``'s averaging of continuous
-motion is the better choice (docs/estimators.md has both measurements).
+motion is the better choice (docs/experiments.md has both measurements).
 
 Each changed default and why:
 
@@ -14,8 +14,10 @@ Each changed default and why:
   random walk (0.05 deg/s/sqrt(Hz), 0.07 with its low-frequency excess): 0.106 / 0.07 = 1.5 s;
 * ``gate_angle_deg`` 3: the direction test at 0.05 g, where tilt has 8 (0.14 g): a pulse is caught
   before much of it reaches the low-pass;
-* ``gate_persist_s`` 0, ``gate_duty_max`` 1 (never averaging), ``gate_timeout_s`` 30 s: no deviation
-  is let through, since on the gimbal a deviation is acceleration, not rotation;
+* ``gate_persist_s`` 0, ``gate_duty_max`` 1 (never averaging): no deviation is let through, since on
+  the gimbal a deviation is acceleration, not rotation; ``gate_timeout_s`` 5 s, longer than a
+  carrier's acceleration or braking (the paper's "short-time" accelerations), after which the
+  estimate, not the accelerometer, is taken to be wrong;
 * ``startup_s`` 2 s and ``rest_min_s`` 3 s: the start-up levelling stage covers the loop's own
   settling, and a rest needs 3 s, so the camera's settling motion is not taken for gyro bias;
 * ``bias_rest_tau_s`` 30 s, ``bias_gain_per_s`` 0.2: in the closed loop the camera moves whenever the
@@ -35,7 +37,7 @@ GIMBAL_DEFAULTS = {
     "gate_angle_deg": 3.0,
     "gate_persist_s": 0.0,
     "gate_duty_max": 1.0,
-    "gate_timeout_s": 30.0,
+    "gate_timeout_s": 5.0,
     "startup_s": 2.0,
     "rest_min_s": 3.0,
     "bias_rest_tau_s": 30.0,

@@ -11,7 +11,7 @@ from mavgimbal.estimation.common import DEG, accel_pitch_roll, clean_dt, finite3
 from mavgimbal.schema import Key, Section, validate
 
 # The noises of the ADIS16350 (data sheet, typical; the simulated part's error model), sampled at
-# f_s = 819.2 Hz (docs/estimators.md derives them):
+# f_s = 819.2 Hz (docs/experiments.md derives them):
 #   gyro rate noise density 0.05 deg/s/sqrt(Hz): angle random walk, variance rate 0.05^2 / 2 deg^2/s;
 #   gyro bias stability 0.015 deg/s over 100 s, as a random walk: 0.015^2 / 100 (deg/s)^2/s;
 #   accelerometer noise density 1.85 mg/sqrt(Hz): per sample 1.85e-3 * sqrt(f_s / 2) = 37.4 mg, an

@@ -28,7 +28,8 @@ CONFIG: Section = {
                          "recent samples fail its tests: continuous motion, which the long low-pass "
                          "averages out", min=0.0, max=1.0),
     "gate_duty_tau_s": Key(5.0, "time constant of that fraction (s)", min=0.01, max=1000.0),
-    "gate_timeout_s": Key(10.0, "after this long rejected, accept again (recovers from a wrong "
+    "gate_timeout_s": Key(10.0, "after this long rejected, level again from the accelerometer (the "
+                          "start-up stage; recovers from a wrong "
                           "estimate or a sustained acceleration)", min=0.1, max=3600.0),
     "reject_weight": Key(0.0, "weight of a rejected sample in the gravity filter (0 = ignore it)",
                          min=0.0, max=1.0),
@@ -77,7 +78,7 @@ class TiltEstimator(EstimatorBase):
       gyro-propagated gravity direction (consistency between accelerometer and gyro: a horizontal push
       barely changes |a| but turns its direction). A failure shorter than ``gate_persist_s`` is let
       through (taps, jerks); after a rejection both must hold for ``gate_hold_s`` (T2 / N) before
-      samples feed the long filter again; a rejection lasting ``gate_timeout_s`` is overridden. While
+      samples feed the long filter again; a rejection lasting ``gate_timeout_s`` restarts the start-up stage. While
       more than ``gate_duty_max`` of recent samples fail, the gate stands aside ("averaging"): under
       continuous vigorous motion rejecting would keep the tails but drop the peaks of the motion's
       acceleration (a bias), while the long low-pass averages the whole motion out. Rejected samples
@@ -148,7 +149,8 @@ class TiltEstimator(EstimatorBase):
         self._gm = (0.0, 0.0, 0.0)  # long gyro low-pass, IMU frame
         self.bx = self.by = self.bz = 0.0
         self.rate_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._t_run = 0.0
+        self._t_run = 0.0  # time since the (last) start of the start-up stage
+        self._relevel = False  # the start-up stage was restarted at the first rest: it lasts while rest does
         self._t_ok = 0.0  # how long both gate tests have passed
         self._t_rej = 0.0  # how long the accelerometer has been rejected
         self._t_bad = 0.0  # how long the gate tests have failed
@@ -415,6 +417,12 @@ class TiltEstimator(EstimatorBase):
         self._t_run = t_run
         k = 0.0
         startup = t_run < self._startup
+        if startup and self._relevel and not rest:
+            # the levelling at the first rest ends with the rest: what follows may be acceleration
+            startup = False
+            self._t_run = self._startup
+        if not startup:
+            self._relevel = False
         if startup:
             accepted, reason = True, "startup"
             k = dt / t_run  # running mean: the staged start-up gain
@@ -463,6 +471,9 @@ class TiltEstimator(EstimatorBase):
             accepted = False
             reason = "direction" if direction_failed else "magnitude"
         if self._t_rej >= self._timeout:
+            # rejected for this long, the estimate is more likely wrong than the accelerometer: level
+            # again from the accelerometer (the start-up stage) rather than let one sample through
+            self._t_run = 0.0
             return True, "timeout"
         return accepted, reason
 
@@ -540,6 +551,7 @@ class TiltEstimator(EstimatorBase):
             # the first rest: the gravity filter so far saw the strapdown frame drift with the
             # unknown turn-on bias, so level again (second start-up stage) with the bias learnt
             self._t_run = 0.0
+            self._relevel = True
         self._t_rest_total += dt
         kb = self._k_brest
         if dt / self._t_rest_total > kb:
