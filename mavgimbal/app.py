@@ -1,8 +1,9 @@
 """The composition root: `build_app` is the one place the gimbal is assembled, and `GimbalApp` runs it.
 
-    links --poll--> protocol --setpoint-->                 +--> protocol.tick --> links (status)
-    imu.read_sample --> stabilizer.update --> motors.command
-    links.carrier_state ------^
+    links --poll--> vehicle.admit (trust filter) --> protocol.handle --setpoint--+
+                    vehicle.state (VehicleState) --> protocol.set_vehicle        |
+    imu.read_sample --> stabilizer.update(sample, setpoint, vehicle.attitude) --> motors.command
+    stabilizer.state --> protocol.tick --> links (status)
 
 `GimbalApp.step()` is one control cycle, run once per IMU sample period; it is the same in lockstep
 simulation, real-time simulation and on hardware, which differ only in the clock, the SPI bus, the
@@ -31,8 +32,9 @@ from mavgimbal.types import (
     ImuFault,
     ImuFaultKind,
     ImuSample,
+    VehicleState,
 )
-from mavgimbal.vehicle import Identity
+from mavgimbal.vehicle import Identity, Vehicle
 
 log = logging.getLogger("mavgimbal.app")
 
@@ -69,8 +71,6 @@ class MavLink(Protocol):
 
     def tick(self, system_status: int | None = None) -> None: ...
 
-    def carrier_state(self) -> CarrierState | None: ...
-
     def stats(self) -> dict[str, Any]: ...
 
     def close(self) -> None: ...
@@ -84,6 +84,8 @@ class GimbalProtocolPort(Protocol):
 
     @property
     def system_status(self) -> int: ...
+
+    def set_vehicle(self, vehicle: VehicleState) -> None: ...
 
     def handle(self, msg: Any, now_s: float, link_name: str | None = None) -> list[Outgoing]: ...
 
@@ -119,6 +121,7 @@ def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transpor
     log.info("ADIS16350 ready: %s", info)
     identity = Identity(int(link_cfg["system_id"]), int(link_cfg["component_id"]))
     links = make_links(link_cfg, clock, dict(transports), identity)
+    vehicle = Vehicle(link_cfg, identity, "autopilot")
     protocol = GimbalProtocol.from_config(cfg["protocol"], stabilizer_cfg=cfg["stabilizer"], identity=identity)
     stabilizer = Stabilizer(StabilizerParams(**cfg["stabilizer"]), cfg["estimator"])
     if motors is None:
@@ -126,50 +129,52 @@ def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transpor
         if autopilot is None:
             raise ValueError("the motor backend drives the autopilot's outputs: an 'autopilot' transport is needed")
         motors = hardware_motor_output(cfg["motors"], clock, autopilot.send, identity=identity)
-    return GimbalApp(clock, imu, links, protocol, stabilizer, motors, identity)
+    return GimbalApp(clock, imu, LinkService(links, vehicle, protocol), stabilizer, motors)
 
 
 # ---------------------------------------------------------------- the app
 
 
-class GimbalApp:
-    def __init__(self, clock: Clock, imu: ImuReader, links: Mapping[str, MavLink], protocol: GimbalProtocolPort,
-                 stabilizer: StabilizerPort, motors: MotorOutput, identity: Identity,
-                 autopilot_link: str = "autopilot") -> None:
-        self.clock = clock
-        self.imu = imu
+def route(links: Mapping[str, MavLink], outgoing: list[Outgoing]) -> None:
+    """Send each message on its link (a reply), or on every link (``link_name=None``)."""
+    for out in outgoing:
+        if out.link_name is None:
+            for link in links.values():
+                link.send(out.msg)
+        elif out.link_name in links:
+            links[out.link_name].send(out.msg)
+
+
+class LinkService:
+    """The MAVLink half of the cycle: every link polled, each message through the vehicle's trust filter
+    to the protocol, the replies routed, the links' and the vehicle's periodic duties done.
+
+    A message whose handling raises is dropped, counted (`handler_errors` of its link, and by type) and
+    logged once per type: a packet never stops the control loop."""
+
+    def __init__(self, links: Mapping[str, MavLink], vehicle: Vehicle, protocol: GimbalProtocolPort) -> None:
         self.links = dict(links)
+        self.vehicle = vehicle
         self.protocol = protocol
-        self.stabilizer = stabilizer
-        self.motors = motors
-        self.identity = identity
-        self.autopilot_link = autopilot_link
-        self.imu_failure = GimbalDeviceError.NONE
-        self.imu_faults: collections.Counter[str] = collections.Counter()
         self.handler_errors: collections.Counter[str] = collections.Counter()  # by message type
-        self.cycles = 0
-        self._last_sample_s = clock.now_s()
-        self._last_fault: ImuFault | None = None
-        self._state: GimbalState | None = None
-        self._next_state_s = 0.0
 
-    def _route(self, outgoing: list[Outgoing]) -> None:
-        for out in outgoing:
-            if out.link_name is None:
-                for link in self.links.values():
-                    link.send(out.msg)
-            elif out.link_name in self.links:
-                self.links[out.link_name].send(out.msg)
-
-    def _service_links(self, now_s: float) -> None:
-        protocol = self.protocol
-        for name, link in self.links.items():
+    def service(self, now_s: float) -> None:
+        protocol, vehicle, links = self.protocol, self.vehicle, self.links
+        protocol.set_vehicle(vehicle.state(now_s))
+        for name, link in links.items():
             for msg in link.poll():
                 try:
-                    self._route(protocol.handle(msg, now_s, name))
-                except Exception:  # a packet must never stop the control loop: drop it, count it
+                    if vehicle.admit(msg, name, now_s):
+                        route(links, protocol.handle(msg, now_s, name))
+                    else:
+                        link.counters["untrusted_refused"] += 1
+                except Exception:
                     self._handler_failed(link, msg)
             link.tick(protocol.system_status)  # HEARTBEAT.system_status
+        autopilot = links.get(vehicle.autopilot_link)
+        if autopilot is not None:
+            for msg in vehicle.tick(now_s):
+                autopilot.send(msg)
 
     def _handler_failed(self, link: MavLink, msg: Any) -> None:
         kind = msg.get_type()
@@ -178,18 +183,57 @@ class GimbalApp:
         if self.handler_errors[kind] == 1:
             log.exception("%s: %s could not be handled; dropped (further ones are counted)", link.name, kind)
 
+    def close(self) -> None:
+        """Close every link (saving the signing timestamp), then the shared .tlog."""
+        tlogs: dict[int, TlogWriter] = {}
+        for link in self.links.values():
+            link.close()
+            if link.tlog is not None:
+                tlogs[id(link.tlog)] = link.tlog
+        for tlog in tlogs.values():
+            with contextlib.suppress(OSError):
+                tlog.close()
+
+
+class GimbalApp:
+    def __init__(self, clock: Clock, imu: ImuReader, mavlink: LinkService, stabilizer: StabilizerPort,
+                 motors: MotorOutput) -> None:
+        self.clock = clock
+        self.imu = imu
+        self.mavlink = mavlink
+        self.links = mavlink.links
+        self.vehicle = mavlink.vehicle
+        self.protocol = mavlink.protocol
+        self.identity = mavlink.vehicle.identity
+        self.stabilizer = stabilizer
+        self.motors = motors
+        self.imu_failure = GimbalDeviceError.NONE
+        self.imu_faults: collections.Counter[str] = collections.Counter()
+        self.cycles = 0
+        self._last_sample_s = clock.now_s()
+        self._last_fault: ImuFault | None = None
+        self._state: GimbalState | None = None
+        self._next_state_s = 0.0
+
+    @property
+    def handler_errors(self) -> collections.Counter[str]:
+        return self.mavlink.handler_errors
+
+    def vehicle_state(self) -> VehicleState:
+        return self.vehicle.state(self.clock.now_s())
+
     def carrier_state(self) -> CarrierState | None:
-        ap = self.links.get(self.autopilot_link)
-        return ap.carrier_state() if ap is not None else None
+        """The autopilot's attitude, None while unknown or stale."""
+        return self.vehicle.state(self.clock.now_s()).attitude
 
     def step(self) -> ImuSample | ImuFault:
         now = self.clock.now_s()
         self.cycles += 1
         if self.cycles % LINK_SERVICE_DIVISOR == 1:
-            self._service_links(now)
+            self.mavlink.service(now)
         result = self.imu.read_sample()
         read_done_s = self.clock.now_s()
-        carrier = self.carrier_state()
+        carrier = self.vehicle.state(read_done_s).attitude
         joints = self.motors.joint_angles_rad()
         setpoint = self.protocol.setpoint
         if isinstance(result, ImuSample):
@@ -207,7 +251,7 @@ class GimbalApp:
         if now >= self._next_state_s or self._state is None:
             self._next_state_s = now + STATE_PERIOD_S
             self._state = self.stabilizer.state(now, setpoint, carrier, joints, self.imu_failure)
-        self._route(self.protocol.tick(now, self._state))
+        route(self.links, self.protocol.tick(now, self._state))
         return result
 
     def _on_fault(self, fault: ImuFault, now_s: float) -> None:
@@ -225,15 +269,8 @@ class GimbalApp:
         return self._state
 
     def close(self) -> None:
-        """Close every link (saving the signing timestamp), then the shared .tlog."""
-        tlogs: dict[int, TlogWriter] = {}
-        for link in self.links.values():
-            link.close()
-            if link.tlog is not None:
-                tlogs[id(link.tlog)] = link.tlog
-        for tlog in tlogs.values():
-            with contextlib.suppress(OSError):
-                tlog.close()
+        self.mavlink.close()
 
 
-__all__ = ["GimbalApp", "GimbalProtocolPort", "ImuReader", "MavLink", "StabilizerPort", "build_app"]
+__all__ = ["GimbalApp", "GimbalProtocolPort", "ImuReader", "LinkService", "MavLink", "StabilizerPort", "build_app",
+           "route"]

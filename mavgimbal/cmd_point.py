@@ -320,7 +320,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         return 1
     clock = MonotonicClock()
     link = Link(transport, clock, source_system=args.sysid, source_component=args.compid, name="gcs",
-                mav_type=mavlink.MAV_TYPE_GCS, request_autopilot_state=False)
+                mav_type=mavlink.MAV_TYPE_GCS)
     gcs = GroundStation(link, out)
     try:
         problem = gcs.discover(args.gimbal, args.timeout)

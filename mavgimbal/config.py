@@ -24,6 +24,22 @@ SCHEMA: Section = {
     },
 }
 
+# keys that moved: a config still using the old place is told where the key lives now
+MOVED: dict[tuple[str, str], str] = {
+    ("stabilizer", "carrier_timeout_s"): "link.carrier_timeout_s (one staleness rule for all the autopilot's "
+                                         "data)",
+}
+
+
+def moved_keys(data: Any) -> list[str]:
+    """One problem per moved key found in the raw YAML data."""
+    if not isinstance(data, dict):
+        return []
+    return [f"{section}.{key}: moved to {where}; set it there"
+            for (section, key), where in MOVED.items()
+            if isinstance(data.get(section), dict) and key in data[section]]
+
+
 HEADER = """\
 # mavgimbal configuration (YAML). Every key is optional; a missing key takes the default shown.
 # Print this file with: mavgimbal config --default
@@ -54,4 +70,7 @@ def load(path: str | Path | None) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError([f"{p}: not valid YAML{where}: {problem}"]) from None
+    moved = moved_keys(data)
+    if moved:
+        raise ConfigError(moved)
     return validate(SCHEMA, data)

@@ -30,7 +30,7 @@ from mavgimbal import __version__
 from mavgimbal.link import euler_to_quat, quat_to_euler
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.schema import Key, Section, defaults
-from mavgimbal.types import GimbalDeviceError, GimbalSetpoint, GimbalState, SetpointMode, YawFrame
+from mavgimbal.types import GimbalDeviceError, GimbalSetpoint, GimbalState, SetpointMode, VehicleState, YawFrame
 from mavgimbal.vehicle import Identity
 
 log = logging.getLogger("mavgimbal.protocol")
@@ -236,6 +236,7 @@ class GimbalProtocol:
         self._roi: tuple[float, float, float, bool] | None = None  # lat, lon, alt, alt relative to home
         self._next_roi_update = 0.0
         self._vpos: tuple[float, float, float, float, float] | None = None  # t, lat, lon, amsl, home
+        self.vehicle = VehicleState(t_s=0.0)  # the autopilot as the vehicle module last published it
         # streams
         self.default_interval = {285: int(round(1e6 / cfg["status_rate_hz"]))}
         if self.is_manager:
@@ -303,6 +304,13 @@ class GimbalProtocol:
     def roi_active(self) -> bool:
         return self._roi is not None
 
+    def set_vehicle(self, vehicle: VehicleState) -> None:
+        """What the vehicle module believes of the autopilot; its position is where ROI pointing starts."""
+        self.vehicle = vehicle
+        pos = vehicle.position
+        if pos is not None:
+            self._vpos = (pos.t_s, pos.lat_deg, pos.lon_deg, pos.alt_m, pos.alt_m - pos.relative_alt_m)
+
     # ------------------------------------------------------------ input
 
     def handle(self, msg: Any, now_s: float, link_name: str | None = None) -> list[Outgoing]:
@@ -315,11 +323,11 @@ class GimbalProtocol:
             self._on_heartbeat(msg)
             return []
         if mid in (282, 287, 288):
-            if self.is_manager and self._for_us(msg):
+            if self.is_manager and self._for_us(msg, now_s):
                 self._on_stream(msg, now_s)
             return []
         if mid == 284:
-            if self._for_us(msg):
+            if self._for_us(msg, now_s):
                 return self._on_device_set_attitude(msg, now_s)
             return []
         if mid == 33:
@@ -331,10 +339,10 @@ class GimbalProtocol:
                                      " reports GIMBAL_MANAGER_STATUS for our device")
         return []
 
-    def _for_us(self, msg: Any) -> bool:
+    def _for_us(self, msg: Any, now_s: float) -> bool:
         tsys = msg.target_system
         tcomp = msg.target_component
-        if (tsys and self.own_system and tsys != self.own_system) or \
+        if (tsys and not self.identity.addresses_us(tsys, now_s)) or \
                 (tcomp and tcomp != self.own_component):
             self.counters["not_for_us"] += 1
             return False
@@ -366,7 +374,7 @@ class GimbalProtocol:
 
     def _on_command(self, msg: Any, now_s: float, link: str | None, is_int: bool) -> list[Outgoing]:
         tsys, tcomp = msg.target_system, msg.target_component
-        if (tsys and self.own_system and tsys != self.own_system) or \
+        if (tsys and not self.identity.addresses_us(tsys, now_s)) or \
                 (tcomp and tcomp != self.own_component):
             self.counters["not_for_us"] += 1
             return []

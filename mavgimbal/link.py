@@ -1,21 +1,18 @@
-"""The MAVLink side: byte transports, framing, identity, heartbeat, autopilot state, signing, .tlog.
+"""The MAVLink side: byte transports, framing, heartbeat, health, signing, .tlog.
 
 A `Link` turns a byte `Transport` (serial, UDP, TCP, or an in-memory pipe for lockstep simulation)
 into decoded pymavlink messages and back. It owns everything that is about the *link* rather than
-about the gimbal protocol:
+about the gimbal protocol or the vehicle (`vehicle.Vehicle` decodes what the autopilot says):
 
 * framing with resynchronisation: junk and corrupted frames are counted and dropped, a bad CRC only
   skips one byte so a valid frame right behind garbage is still found; MAVLink 1 frames are counted
   and dropped (gimbal v2 needs MAVLink 2, see `problems()`);
-* identity: our system id is configured or learned from the autopilot's HEARTBEAT (compid 1,
-  autopilot != MAV_AUTOPILOT_INVALID); until it is known nothing is sent, for at most
-  ``sysid_wait_s``, after which sysid 1 is used (and replaced as soon as the autopilot shows up);
-* HEARTBEAT at 1 Hz from `tick()` — the same loop that dispatches, so it stops when the loop stops
-  and never starts before the first `poll()`;
+* speaking as our `vehicle.Identity` (configured, or learned by `vehicle.Vehicle` from the autopilot's
+  HEARTBEAT); until it is known nothing is sent, for at most ``sysid_wait_s``, after which sysid 1 is
+  used (and replaced as soon as the autopilot shows up);
+* HEARTBEAT at ``heartbeat_hz`` from `tick()` — the same loop that dispatches, so it stops when the
+  loop stops and never starts before the first `poll()`;
 * target filtering: messages addressed to another system or component never leave `poll()`;
-* the autopilot's attitude: AUTOPILOT_STATE_FOR_GIMBAL_DEVICE (286), requested with
-  MAV_CMD_SET_MESSAGE_INTERVAL when it does not arrive, ATTITUDE_QUATERNION/ATTITUDE as fallback,
-  time-aligned to the app clock (`carrier_state()`);
 * link loss (nothing valid for ``link_timeout_s``) and re-opening of transports that failed (a serial
   device that disappears and returns, a TCP peer that went away);
 * MAVLink 2 signing (`Signing`): outgoing frames signed, unsigned or wrongly signed commands and
@@ -32,21 +29,18 @@ import contextlib
 import errno
 import hashlib
 import logging
-import math
 import os
 import re
 import socket
 import struct
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 from mavgimbal.clock import Clock
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.rotations import euler_to_quat, quat_to_euler  # MAVLink's Z-Y-X, Hamilton (w, x, y, z)
 from mavgimbal.schema import Key, Section
-from mavgimbal.types import CarrierState
 from mavgimbal.vehicle import MAV_COMP_ID_GIMBAL, Identity
 
 log = logging.getLogger("mavgimbal.link")
@@ -75,8 +69,14 @@ CONFIG: Section = {
     "link_timeout_s": Key(3.0, "a link with no valid message for this long is reported lost",
                           min=0.5, max=60.0),
     "reconnect_interval_s": Key(1.0, "how often a failed transport is re-opened", min=0.1, max=60.0),
-    "carrier_timeout_s": Key(0.5, "vehicle attitude older than this is stale (no earth-frame yaw)",
-                             min=0.05, max=10.0),
+    "carrier_timeout_s": Key(0.5, "the autopilot's attitude that arrived longer ago than this is stale (no "
+                             "feedforward, no earth-frame yaw; protocol §14 H 55)", min=0.05, max=10.0),
+    "position_timeout_s": Key(2.0, "the autopilot's GLOBAL_POSITION_INT that arrived longer ago than this is "
+                              "unknown (no ROI pointing)", min=0.1, max=60.0),
+    "autopilot_lost_s": Key(5.0, "an autopilot silent (no HEARTBEAT) this long is forgotten; then another "
+                            "autopilot's HEARTBEAT on the autopilot link may take its place", min=1.0, max=600.0),
+    "heartbeat_hz": Key(1.0, "rate of our HEARTBEAT on every link (MAVLink's default is 1 Hz; some test tools "
+                        "expect the type within 0.1 s of connecting and need 10)", min=0.1, max=50.0),
     "request_autopilot_state_after_s": Key(2.0, "ask for AUTOPILOT_STATE_FOR_GIMBAL_DEVICE when it has "
                                            "not arrived this long after the autopilot's HEARTBEAT",
                                            min=0.1, max=60.0),
@@ -503,7 +503,11 @@ def open_transport(connection: str, baud: int = 115200) -> Transport:
 
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC; signing time unit = 10 µs
 # messages whose unsigned or wrongly signed copies are never acted upon
-SIGNED_ONLY_IDS = frozenset({75, 76, 282, 284, 287, 288})
+SIGNED_ONLY_IDS = frozenset({
+    mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+    mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_ATTITUDE, mavlink.MAVLINK_MSG_ID_GIMBAL_DEVICE_SET_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_PITCHYAW, mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_MANUAL_CONTROL,
+})
 
 
 def signing_time_now() -> int:
@@ -648,39 +652,6 @@ class TlogWriter:
 # ---------------------------------------------------------------- the link
 
 
-@dataclass
-class _AttitudeSample:
-    t_s: float
-    received_s: float
-    q: tuple[float, float, float, float]
-    rates: tuple[float, float, float]
-    heading_rate: float
-    source: str
-
-
-class _TimeAligner:
-    """Maps the sender's boot time onto our clock: offset = the smallest (arrival − sent) seen,
-    allowed to drift up slowly (clock rate differences), reset when the sender reboots."""
-
-    DRIFT = 1e-3  # s of offset growth allowed per s
-
-    def __init__(self) -> None:
-        self.offset: float | None = None
-        self._last_sender = -1.0
-        self._last_now = 0.0
-
-    def align(self, sender_s: float, now_s: float) -> float:
-        sample = now_s - sender_s
-        if self.offset is None or sender_s < self._last_sender - 1.0:
-            self.offset = sample
-        else:
-            grown = self.offset + self.DRIFT * max(0.0, now_s - self._last_now)
-            self.offset = sample if sample < grown else grown
-        self._last_sender = sender_s
-        self._last_now = now_s
-        return min(sender_s + self.offset, now_s)
-
-
 _FRAME_START = re.compile(b"[\xfd\xfe]")
 _UNKNOWN = mavlink.MAVLink_unknown
 _EMPTY: tuple[()] = ()
@@ -693,8 +664,7 @@ class Link:
                  source_component: int = MAV_COMP_ID_GIMBAL, name: str = "autopilot", *,
                  identity: Identity | None = None, signing: Signing | None = None,
                  tlog: TlogWriter | None = None, config: dict[str, Any] | None = None,
-                 heartbeat: bool = True, mav_type: int = mavlink.MAV_TYPE_GIMBAL,
-                 request_autopilot_state: bool | None = None) -> None:
+                 heartbeat: bool = True, mav_type: int = mavlink.MAV_TYPE_GIMBAL) -> None:
         from mavgimbal.schema import defaults
 
         cfg = defaults(CONFIG)
@@ -710,9 +680,7 @@ class Link:
         self.heartbeat_enabled = heartbeat
         self.mav_type = mav_type
         self.system_status = mavlink.MAV_STATE_ACTIVE
-        self.autopilot_compid = int(cfg["autopilot_component_id"])
-        self.request_autopilot_state = (name == "autopilot") if request_autopilot_state is None \
-            else request_autopilot_state
+        self.heartbeat_period_s = 1.0 / float(cfg["heartbeat_hz"])
 
         self._tx = mavlink.MAVLink(None, self.identity.effective_system_id, self.identity.component_id)
         self._rx = mavlink.MAVLink(None)
@@ -727,8 +695,8 @@ class Link:
             "bad_crc": 0, "junk_bytes": 0, "unknown_msgid": 0, "mavlink1_frames": 0,
             "not_for_us": 0, "own_echo": 0, "unsigned_rejected": 0, "bad_signature_rejected": 0,
             "signed_ok": 0, "held_no_sysid": 0, "send_errors": 0, "read_errors": 0, "link_lost": 0,
-            "reconnects": 0, "transport_reopened": 0, "autopilot_state_requests": 0, "attitude_requests": 0,
-            "encode_errors": 0, "handler_errors": 0,
+            "reconnects": 0, "transport_reopened": 0,
+            "encode_errors": 0, "handler_errors": 0, "untrusted_refused": 0,
         }
         self._polled = False
         self._next_heartbeat = 0.0
@@ -737,18 +705,7 @@ class Link:
         self.transport_ok = True
         self._next_reopen = 0.0
         self._sysid_deadline = self._t0 + float(cfg["sysid_wait_s"])
-        # autopilot state
-        self._autopilot_hb_s: float | None = None
-        self._att286: _AttitudeSample | None = None
-        self._att_fallback: _AttitudeSample | None = None
-        self._att_rates: tuple[float, tuple[float, float, float]] | None = None
-        self._aligner286 = _TimeAligner()
-        self._aligner30 = _TimeAligner()
-        self._next_request_s: float | None = None
-        self.autopilot_state_ack: int | None = None  # MAV_RESULT of our last SET_MESSAGE_INTERVAL
         self._v1_warned = False
-        self._cs: CarrierState | None = None
-        self._cs_sample: _AttitudeSample | None = None
 
     # ------------------------------------------------------------ identity
 
@@ -770,8 +727,7 @@ class Link:
         if ident.known:
             return True
         if now >= self._sysid_deadline:
-            ident.system_id = 1
-            ident.fallback = True
+            ident.fall_back()
             log.warning("%s: no autopilot HEARTBEAT within %.1f s: using system id 1", self.name,
                         self.cfg["sysid_wait_s"])
             return True
@@ -905,96 +861,16 @@ class Link:
                 c["reconnects"] += 1
                 log.info("%s: link back (%s)", self.name, self.transport.description)
         c["received"] += 1
-        mid = msg.get_msgId()
         # target filtering (§14 A7)
         tsys = getattr(msg, "target_system", 0)
-        if tsys and tsys != ident.effective_system_id and ident.known:
+        if tsys and not ident.addresses_us(tsys, now):
             c["not_for_us"] += 1
             return False
         tcomp = getattr(msg, "target_component", 0)
         if tcomp and tcomp != ident.component_id:
             c["not_for_us"] += 1
             return False
-        if mid == 0:
-            self._on_heartbeat(msg, src_sys, src_comp, now)
-        elif src_comp == self.autopilot_compid and src_sys == ident.effective_system_id:
-            if mid == 286:
-                self._on_286(msg, now)
-            elif mid == 31 or mid == 30:
-                self._on_attitude(msg, now)
-            elif mid == 77 and msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-                self.autopilot_state_ack = msg.result
         return True
-
-    def _on_heartbeat(self, msg: Any, src_sys: int, src_comp: int, now: float) -> None:
-        if src_comp != self.autopilot_compid or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
-            return
-        ident = self.identity
-        if not ident.configured:
-            if ident.learn(src_sys):
-                self._tx.srcSystem = src_sys
-                self._autopilot_hb_s = None
-        if src_sys != ident.effective_system_id:
-            return
-        if self._autopilot_hb_s is None:
-            self._autopilot_hb_s = now
-            self._next_request_s = now + float(self.cfg["request_autopilot_state_after_s"])
-
-    def _on_286(self, msg: Any, now: float) -> None:
-        q = msg.q
-        if not all(math.isfinite(v) for v in q):
-            return
-        t = self._aligner286.align(msg.time_boot_us * 1e-6, now) - msg.q_estimated_delay_us * 1e-6
-        wz = msg.angular_velocity_z
-        rates: tuple[float, float, float] = (NAN, NAN, NAN)
-        if self._att_rates is not None and now - self._att_rates[0] < 0.1:
-            rates = self._att_rates[1]
-        self._att286 = _AttitudeSample(t, now, (q[0], q[1], q[2], q[3]), rates,
-                                       wz if (wz != 0.0 and math.isfinite(wz)) else NAN,
-                                       "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE")
-
-    def _on_attitude(self, msg: Any, now: float) -> None:
-        if msg.get_msgId() == 31:
-            q = (msg.q1, msg.q2, msg.q3, msg.q4)
-            if not all(math.isfinite(v) for v in q):
-                return
-            roll, pitch, _ = quat_to_euler(q)
-            source = "ATTITUDE_QUATERNION"
-        else:
-            roll, pitch, yaw = msg.roll, msg.pitch, msg.yaw
-            if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):
-                return
-            q = euler_to_quat(roll, pitch, yaw)
-            source = "ATTITUDE"
-            if (self._att_fallback is not None and self._att_fallback.source == "ATTITUDE_QUATERNION"
-                    and now - self._att_fallback.received_s < 0.2):
-                # both arrive: keep the quaternion as attitude, take the body rates from here
-                self._att_rates = (now, (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
-                return
-        p, qr, r = msg.rollspeed, msg.pitchspeed, msg.yawspeed
-        self._att_rates = (now, (p, qr, r))
-        cp = math.cos(pitch)
-        heading_rate = (qr * math.sin(roll) + r * math.cos(roll)) / cp if abs(cp) > 1e-3 else NAN
-        t = self._aligner30.align(msg.time_boot_ms * 1e-3, now)
-        self._att_fallback = _AttitudeSample(t, now, q, (p, qr, r), heading_rate, source)
-
-    def carrier_state(self) -> CarrierState | None:
-        """The vehicle attitude from 286 (preferred) or ATTITUDE(_QUATERNION); None if none is fresh."""
-        now = self.clock.now_s()
-        timeout = self.cfg["carrier_timeout_s"]
-        s = self._att286
-        if s is None or now - s.received_s > timeout:
-            s = self._att_fallback
-            if s is None or now - s.received_s > timeout:
-                return None
-        if s is self._cs_sample:  # called every control cycle: one CarrierState per sample
-            return self._cs
-        _, _, heading = quat_to_euler(s.q)
-        self._cs = CarrierState(t_s=s.t_s, received_s=s.received_s, q_earth_body=s.q,
-                                rate_body_rad_s=s.rates, heading_rad=heading,
-                                heading_rate_rad_s=s.heading_rate, source=s.source)
-        self._cs_sample = s
-        return self._cs
 
     # ------------------------------------------------------------ send
 
@@ -1043,7 +919,7 @@ class Link:
     # ------------------------------------------------------------ periodic duties
 
     def tick(self, system_status: int | None = None) -> None:
-        """HEARTBEAT at 1 Hz, the autopilot-state request, link-loss detection, transport re-open."""
+        """HEARTBEAT at ``heartbeat_hz``, link-loss detection, transport re-open, signing and .tlog upkeep."""
         now = self.clock.now_s()
         if system_status is not None:
             self.system_status = system_status
@@ -1056,8 +932,6 @@ class Link:
                 now - self._last_rx_s > self.cfg["link_timeout_s"]:
             self.connected = False
             self.counters["link_lost"] += 1
-            self._autopilot_hb_s = None
-            self._next_request_s = None
             log.warning("%s: link lost (nothing valid for %.1f s on %s)", self.name,
                         self.cfg["link_timeout_s"], self.transport.description)
             if isinstance(self.transport, (SerialTransport, TcpTransport)):
@@ -1065,13 +939,11 @@ class Link:
                 return
         if self.heartbeat_enabled and self._polled and now >= self._next_heartbeat:
             if self.identity.known or now >= self._sysid_deadline:
-                self._next_heartbeat = max(self._next_heartbeat + 1.0, now + 0.5) \
-                    if self._next_heartbeat else now + 1.0
+                period = self.heartbeat_period_s
+                self._next_heartbeat = max(self._next_heartbeat + period, now + 0.5 * period) \
+                    if self._next_heartbeat else now + period
                 self.send(mavlink.MAVLink_heartbeat_message(
                     self.mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, self.system_status, 3))
-        if self.request_autopilot_state and self._next_request_s is not None and \
-                now >= self._next_request_s:
-            self._request_autopilot_state(now)
         if self.signing is not None:
             self.signing.tick()
         if self.tlog is not None:
@@ -1080,24 +952,6 @@ class Link:
             if self.counters["received"] == 0:
                 self._v1_warned = True
                 log.error("%s: %s", self.name, self.problems()[0])
-
-    def _request_autopilot_state(self, now: float) -> None:
-        """Ask for what does not arrive: 286 for the attitude, and ATTITUDE for the body rates the
-        feedforward needs (286 carries only the z rate; ArduPilot sends no ATTITUDE on a new port)."""
-        sysid = self.identity.effective_system_id
-        s = self._att286
-        if s is None or now - s.received_s >= 1.0:
-            self.counters["autopilot_state_requests"] += 1
-            self.send(mavlink.MAVLink_command_long_message(
-                sysid, self.autopilot_compid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                286, float(self.cfg["autopilot_state_interval_us"]), 0, 0, 0, 0, 0))
-        rates = self._att_rates
-        if rates is None or now - rates[0] >= 1.0:
-            self.counters["attitude_requests"] += 1
-            self.send(mavlink.MAVLink_command_long_message(
-                sysid, self.autopilot_compid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                mavlink.MAVLINK_MSG_ID_ATTITUDE, float(self.cfg["autopilot_state_interval_us"]), 0, 0, 0, 0, 0))
-        self._next_request_s = now + float(self.cfg["request_repeat_s"])
 
     def _transport_failed(self, exc: BaseException, quiet: bool = False) -> None:
         self.counters["read_errors"] += 1
@@ -1108,8 +962,6 @@ class Link:
         if self.connected:
             self.connected = False
             self.counters["link_lost"] += 1
-            self._autopilot_hb_s = None
-            self._next_request_s = None
         with contextlib.suppress(Exception):
             self.transport.close()
         self._buf = bytearray()
@@ -1134,10 +986,6 @@ class Link:
         out["system_id"] = self.identity.effective_system_id
         out["system_id_known"] = self.identity.known
         out["system_id_fallback"] = self.identity.fallback
-        out["autopilot_state_source"] = None
-        cs = self.carrier_state()
-        if cs is not None:
-            out["autopilot_state_source"] = cs.source
         return out
 
     def problems(self) -> list[str]:

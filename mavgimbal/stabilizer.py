@@ -8,10 +8,11 @@ One `update` per IMU sample (819.2 Hz):
    plain gyro integration. The default is the Mahony filter because in this closed loop (IMU on a lever
    arm, 819.2 Hz) it gave the lower LOS error at ~1/6 of the cost (bench/bench_stabilizer.py compares).
 2. **Carrier fusion**: the autopilot's attitude and body rates (`CarrierState`, from
-   AUTOPILOT_STATE_FOR_GIMBAL_DEVICE or ATTITUDE, whichever the link has) are time-aligned: the link
-   puts each message's own timestamp on our clock (`t_s`), and the stabilizer extrapolates rates and
-   heading from `t_s` to the IMU sample's time with the rate of change seen between the last two
-   messages. Data older than `carrier_timeout_s` (0.5 s, protocol §14 H 55) is stale: feedforward off,
+   AUTOPILOT_STATE_FOR_GIMBAL_DEVICE or ATTITUDE, whichever the autopilot sends) are time-aligned: the
+   vehicle module puts each message's own timestamp on our clock (`t_s`), and the stabilizer
+   extrapolates rates and heading from `t_s` to the IMU sample's time with the rate of change seen
+   between the last two messages. The vehicle module publishes no attitude once its data is stale
+   (`link.carrier_timeout_s`, 0.5 s, protocol §14 H 55); then feedforward is off,
    earth-frame yaw unavailable (the camera's earth yaw is then dead-reckoned from the gyro so a locked
    yaw keeps its line of sight), and stabilization goes on from the IMU alone.
 3. **Joint angles** θh, θp from the motor backend where it knows them (encoders, servo positions),
@@ -77,8 +78,6 @@ CONFIG: Section = {
     "max_joint_rate_dps": Key(400.0, "largest joint rate commanded to the motors", float, min=1.0, max=3000.0),
     "control_divisor": Key(1, "run the control loops on every n-th IMU sample (estimator: every sample)", int,
                            min=1, max=64),
-    "carrier_timeout_s": Key(0.5, "autopilot data older than this is not used (feedforward off, no earth yaw)",
-                             float, min=0.05, max=10.0),
     "feedforward": Key(True, "use the autopilot's carrier rates as feedforward (eq. 15-16)"),
     "estimator": Key("mahony", "attitude source: tilt, paper, kalman = the estimators of mavgimbal.estimator "
                      "(section estimator.<kind>); mahony = the stabilizer's own gravity-vector filter (the "
@@ -110,7 +109,6 @@ class StabilizerParams:
     max_rate_dps: float = 120.0
     max_joint_rate_dps: float = 400.0
     control_divisor: int = 1
-    carrier_timeout_s: float = 0.5
     feedforward: bool = True
     estimator: str = "mahony"
     estimator_kp_per_s: float = 1.2
@@ -341,7 +339,7 @@ class Stabilizer:
 
         Sets `fresh` and `heading_rad` (None when stale) as a side effect.
         """
-        if carrier is None or now_s - carrier.t_s > self.p.carrier_timeout_s:
+        if carrier is None:
             self.fresh = False
             self.heading_rad = None
             return None
@@ -573,7 +571,7 @@ class Stabilizer:
         est = self.attitude
         roll, pitch = est.roll_rad, est.pitch_rad
         jp, jy = joints_rad if joints_rad is not None else self.joints_rad
-        fresh = carrier is not None and now_s - carrier.t_s <= self.p.carrier_timeout_s
+        fresh = carrier is not None
         heading = self.heading_rad if fresh else None
         heading_rate = self._heading_rate if fresh and carrier is not None and \
             math.isfinite(carrier.heading_rate_rad_s) else None

@@ -95,6 +95,7 @@ class VehiclePosition:
     lat_deg: float
     lon_deg: float
     alt_m: float  # above mean sea level
+    relative_alt_m: float = float("nan")  # above home (the home altitude is alt_m - relative_alt_m)
 
 
 @dataclass(frozen=True, slots=True)

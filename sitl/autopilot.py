@@ -5,6 +5,9 @@ AUTOPILOT_STATE_FOR_GIMBAL_DEVICE at 50 Hz from the carrier's true motion, and G
 5 Hz (hovering `position` above home, for ROI pointing), on any byte transport
 (in-memory pipe in lockstep, UDP on loopback in real time). It answers SET_MESSAGE_INTERVAL for its
 two streams so the app's requests are honoured as a real autopilot would.
+
+Its boot clock (`time_boot_ms`/`time_boot_us`) may run at `clock_rate` times the world's (a SITL in
+lockstep falling behind or sped up, a crystal off by a few per cent); `reboot()` restarts it from zero.
 """
 
 from __future__ import annotations
@@ -21,10 +24,12 @@ from sitl.motion import CarrierTruth
 
 class SimulatedAutopilot:
     def __init__(self, transport: ByteTransport, system_id: int = 1, component_id: int = 1,
-                 attitude_rate_hz: float = 50.0, gimbal_state_rate_hz: float = 50.0, boot_s: float = 0.0) -> None:
+                 attitude_rate_hz: float = 50.0, gimbal_state_rate_hz: float = 50.0, boot_s: float = 0.0,
+                 clock_rate: float = 1.0) -> None:
         self.transport = transport
         self.mav = mav_on(transport, system_id, component_id)
         self.boot_s = boot_s
+        self.clock_rate = clock_rate
         self.intervals_s = {
             mavlink.MAVLINK_MSG_ID_ATTITUDE: 1.0 / attitude_rate_hz if attitude_rate_hz > 0 else math.inf,
             mavlink.MAVLINK_MSG_ID_AUTOPILOT_STATE_FOR_GIMBAL_DEVICE:
@@ -58,9 +63,14 @@ class SimulatedAutopilot:
                     result = mavlink.MAV_RESULT_DENIED
                 self.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
+    def reboot(self, now_s: float) -> None:
+        """Its boot clock starts again from zero (the streams keep their rates)."""
+        self.boot_s = now_s
+
     def step(self, now_s: float, truth: CarrierTruth) -> None:
         self._poll(now_s)
-        boot_ms = int((now_s - self.boot_s) * 1000)
+        since_boot_s = (now_s - self.boot_s) * self.clock_rate
+        boot_ms = int(since_boot_s * 1000)
         if now_s >= self._next_heartbeat_s:
             self._next_heartbeat_s += 1.0
             self.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC,
@@ -83,7 +93,7 @@ class SimulatedAutopilot:
             sr, cr = math.sin(truth.roll_rad), math.cos(truth.roll_rad)
             yaw_rate = (q * sr + r * cr) / max(math.cos(truth.pitch_rad), 1e-3)
             self.mav.autopilot_state_for_gimbal_device_send(
-                0, 0, int((now_s - self.boot_s) * 1e6), list(euler_to_quat(truth.roll_rad, truth.pitch_rad,
+                0, 0, int(since_boot_s * 1e6), list(euler_to_quat(truth.roll_rad, truth.pitch_rad,
                                                                             truth.yaw_rad)),
                 0, NAN, NAN, NAN, 0, NAN,
                 mavlink.ESTIMATOR_ATTITUDE, mavlink.MAV_LANDED_STATE_IN_AIR, yaw_rate if yaw_rate else 1e-5)

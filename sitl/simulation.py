@@ -343,6 +343,7 @@ class Simulation:
             "cycles": self.app.cycles,
             "imu_faults": dict(self.app.imu_faults),
             "links": {name: link.stats() for name, link in self.app.links.items()},
+            "vehicle": self.app.vehicle.stats(),
         }
         if self.periods_s:
             periods_ms = sorted(p * 1000.0 for p in self.periods_s[1:]) or [0.0]

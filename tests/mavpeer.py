@@ -104,34 +104,46 @@ def on_wire(msg: Any, sysid: int = 1, compid: int = 154) -> Any:
 
 
 class GimbalSide:
-    """Our component as the app runs it: Link(s) + GimbalProtocol, stepped by hand (lockstep).
+    """Our component as the app runs it: Link(s) + the vehicle's trust filter + GimbalProtocol, through
+    the app's own `LinkService`, stepped by hand (lockstep).
 
     The gimbal's reported state is supplied by the test (`state_fn`); the stabilizer is not part of
-    these tests.
+    these tests. The vehicle believes the "autopilot" link and speaks as the links' identity.
     """
 
-    def __init__(self, links: dict[str, Any], proto: Any, clock: Any, state_fn: Any = None) -> None:
+    def __init__(self, links: dict[str, Any], proto: Any, clock: Any, state_fn: Any = None,
+                 vehicle: Any = None) -> None:
+        from mavgimbal.app import LinkService
+        from mavgimbal.vehicle import Vehicle
+
         self.links, self.proto, self.clock = links, proto, clock
         self.state_fn = state_fn or (lambda t: gimbal_state(t_s=t))
+        first = next(iter(links.values()))
+        self.vehicle = vehicle or Vehicle(first.cfg, first.identity, signing=first.signing is not None)
+        self.service = LinkService(links, self.vehicle, proto)
         self.received: list[Any] = []
+        for link in links.values():  # what the protocol was handed, for the tests to inspect
+            link.poll = self._recording(link.poll)
+
+    def _recording(self, poll: Any) -> Any:
+        def recorded() -> Any:
+            got = poll()
+            self.received.extend(got)
+            return got
+        return recorded
+
+    def carrier(self) -> Any:
+        return self.vehicle.state(self.clock.now_s()).attitude
 
     def step(self) -> None:
         now = self.clock.now_s()
-        for name, link in self.links.items():
-            for msg in link.poll():
-                self.received.append(msg)
-                self._send(self.proto.handle(msg, now, name))
+        self.service.service(now)
         self._send(self.proto.tick(now, self.state_fn(now)))
-        for link in self.links.values():
-            link.tick(system_status=self.proto.system_status)
 
     def _send(self, out: list[Any]) -> None:
-        for o in out:
-            if o.link_name is None:
-                for link in self.links.values():
-                    link.send(o.msg)
-            else:
-                self.links[o.link_name].send(o.msg)
+        from mavgimbal.app import route
+
+        route(self.links, out)
 
     def run(self, seconds: float, dt: float = 0.01, each: Any = None) -> None:
         n = int(round(seconds / dt))
@@ -163,11 +175,13 @@ class RealtimeGimbal:
         from mavgimbal.clock import MonotonicClock
         from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
         from mavgimbal.link import Link, open_transport
+        from mavgimbal.vehicle import Identity
 
         self.clock = MonotonicClock()
-        self.links = {name: Link(open_transport(conn), self.clock, source_system=sysid, name=name)
+        self.identity = Identity(sysid)
+        self.links = {name: Link(open_transport(conn), self.clock, name=name, identity=self.identity)
                       for name, conn in connections.items()}
-        self.proto = GimbalProtocol(mode=mode or ProtocolMode.STANDALONE, own_system=sysid, **proto_kw)
+        self.proto = GimbalProtocol(mode=mode or ProtocolMode.STANDALONE, identity=self.identity, **proto_kw)
         self.side = GimbalSide(self.links, self.proto, self.clock, state_fn)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)

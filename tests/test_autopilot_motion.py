@@ -11,6 +11,7 @@ from mavgimbal.link import Link, memory_pipe
 from mavgimbal.mavlink_dialect import NAN, mavlink
 from mavgimbal.rotations import euler_to_quat, wrap_pi
 from mavgimbal.types import CarrierState
+from mavgimbal.vehicle import Vehicle
 from sitl.autopilot_motion import MAX_EXTRAPOLATION_S, AutopilotMotion, body_rates_to_euler
 from sitl.mav import mav_on
 from sitl.motion import EulerSwayMotion, SineAxis, euler_rates_to_body
@@ -143,11 +144,12 @@ def _requests(mav: object, transport: object) -> list[tuple[float, int, float]]:
     return out
 
 
-def test_link_asks_for_absent_attitude_streams_and_repeats_every_5_s() -> None:
+def test_vehicle_asks_for_absent_attitude_streams_and_repeats_every_5_s() -> None:
     clock = SimClock()
     ap_end, app_end = memory_pipe()
     ap = mav_on(ap_end, 7, 1)
     link = Link(app_end, clock, 0, 154, "autopilot")
+    vehicle = Vehicle(link.cfg, link.identity)
     asked: list[tuple[float, tuple]] = []
 
     def run_until(t_end: float, send_286: bool) -> None:
@@ -159,8 +161,11 @@ def test_link_asks_for_absent_attitude_streams_and_repeats_every_5_s() -> None:
             if send_286:
                 ap.autopilot_state_for_gimbal_device_send(0, 0, int(now * 1e6), [1, 0, 0, 0], 0, NAN, NAN, NAN, 0,
                                                           NAN, 0, 0, 0.0)
-            link.poll()
+            for msg in link.poll():
+                vehicle.admit(msg, "autopilot", now)
             link.tick()
+            for msg in vehicle.tick(now):
+                link.send(msg)
             asked.extend((round(now, 2), r) for r in _requests(ap, ap_end))
 
     run_until(1.9, send_286=False)
@@ -171,8 +176,8 @@ def test_link_asks_for_absent_attitude_streams_and_repeats_every_5_s() -> None:
     asked.clear()
     run_until(9.0, send_286=True)  # 286 now arrives; ATTITUDE still does not: only 30 again, 5 s later
     assert [r for _, r in asked] == [(7, 1, 30, 20000.0)] and 7.9 <= asked[0][0] <= 8.1
-    assert link.stats()["autopilot_state_requests"] == 1
-    assert link.stats()["attitude_requests"] == 2
+    assert vehicle.stats()["autopilot_state_requests"] == 1
+    assert vehicle.stats()["attitude_requests"] == 2
 
 
 def test_ardupilot_core_searches_requests_and_judges_health_as_ap_mount() -> None:

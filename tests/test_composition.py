@@ -8,6 +8,7 @@ simulated bus and in-memory transports. Every config key must mean the same in b
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import pytest
 import yaml
@@ -15,7 +16,7 @@ import yaml
 from mavgimbal import config
 from mavgimbal.clock import SimClock
 from mavgimbal.hardware import open_hardware_app
-from mavgimbal.schema import validate
+from mavgimbal.schema import ConfigError, validate
 from sitl.adis16350 import SimulatedAdis16350
 from sitl.simulation import SAMPLE_PERIOD_S, SimOptions, Simulation
 from tests.conftest import free_udp_port
@@ -122,3 +123,47 @@ def test_link_and_imu_keys_take_effect_in_the_simulation() -> None:
         assert sim.app.carrier_state() is None
     finally:
         sim.close()
+
+
+def test_a_moved_key_names_its_new_place(tmp_path) -> None:
+    path = tmp_path / "old.yaml"
+    path.write_text("stabilizer:\n  carrier_timeout_s: 0.3\n")
+    with pytest.raises(ConfigError, match=r"stabilizer.carrier_timeout_s: moved to link.carrier_timeout_s"):
+        config.load(path)
+
+
+def test_a_packet_whose_handling_fails_is_dropped_counted_and_logged_once(caplog) -> None:
+    sim = Simulation(SimOptions(scenario="still", duration_s=1.0, pitch_deg=-20.0))
+    protocol = sim.app.protocol
+    real_handle = protocol.handle
+
+    def handle(msg, now_s, link_name=None):
+        if msg.get_type() == "GLOBAL_POSITION_INT":
+            raise RuntimeError("a handler bug")
+        return real_handle(msg, now_s, link_name)
+
+    protocol.handle = handle  # an unexpected exception inside the protocol, for one message type
+    try:
+        with caplog.at_level(logging.ERROR, logger="mavgimbal.app"):
+            _advance(sim, 4.0)
+    finally:
+        sim.close()
+    failed = sim.app.links["autopilot"].counters["handler_errors"]
+    assert failed >= 15 and sim.app.handler_errors == {"GLOBAL_POSITION_INT": failed}
+    assert len([r for r in caplog.records if "GLOBAL_POSITION_INT" in r.getMessage()]) == 1
+    # the rest of the traffic and the control loop went on: the camera went to the commanded pitch
+    assert abs(sim.last_error_deg[0]) < 1.0
+    assert sim.app.carrier_state() is not None
+
+
+def test_heartbeat_rate_is_configurable() -> None:
+    cfg = config.default_config()
+    cfg["link"]["heartbeat_hz"] = 10.0
+    sim = Simulation(SimOptions(scenario="still", duration_s=1.0, config=cfg))
+    try:
+        sim.autopilot.keep_received = True
+        _advance(sim, 2.0)
+    finally:
+        sim.close()
+    beats = [x for x in sim.autopilot.received if x.get_type() == "HEARTBEAT"]
+    assert 18 <= len(beats) <= 21

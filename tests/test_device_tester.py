@@ -7,7 +7,10 @@ re-implemented here as the reference describes them: request GIMBAL_DEVICE_INFOR
 check sysid/compid/HEARTBEAT type and the 285 targets; then, acting as the autopilot's gimbal manager
 (sysid 1, compid 1), stream GIMBAL_DEVICE_SET_ATTITUDE at 20 Hz with the *legacy* flags
 (ROLL_LOCK|PITCH_LOCK, + YAW_LOCK for lock) through pitch, yaw-follow, yaw-lock, pitch-rate, yaw-rate
-and angle+rate stages, each checked within ±5°. The simulated autopilot provides 286.
+and angle+rate stages, each checked within ±5°. The tester is the autopilot the simulation is run
+behind (``sim --autopilot``): it alone may send the device setpoints, and, as MAVSDK's tester does, it
+sends HEARTBEAT and AUTOPILOT_STATE_FOR_GIMBAL_DEVICE with ``time_boot_us = 0`` (a vehicle pointing
+north).
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ def test_s52_mode_b_passes_the_gimbal_device_tester_stages(tmp_path):
     env = dict(os.environ, PYTHONPATH=ROOT)
     log = open(tmp_path / "sim.log", "w")  # noqa: SIM115 - closed in finally
     proc = subprocess.Popen([sys.executable, "-m", "mavgimbal", "-v", "sim", "--realtime", "--duration", "60",
-                             "--json", "--config", str(cfg), "--gcs", f"udpout:127.0.0.1:{tester.port}"],
+                             "--json", "--config", str(cfg), "--autopilot", f"udpout:127.0.0.1:{tester.port}"],
                             env=env, stdout=subprocess.DEVNULL, stderr=log, text=True)
     try:
         _stages(tester)
@@ -57,6 +60,8 @@ def _stages(tester: UdpPeer) -> None:
     hb = [x for x in got if x.get_type() == "HEARTBEAT"][-1]
     # stage: identity
     assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.type) == (1, 154, m.MAV_TYPE_GIMBAL)
+    # the gimbal found us (udpout): we are the autopilot of system 1
+    tester.send(m.MAVLink_heartbeat_message(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, 0, 0, 4, 3))
     # stage: device information within 2 s
     tester.send(m.MAVLink_command_long_message(1, 154, 512, 0, 283, 0, 0, 0, 0, 0, 0))
     got = tester.recv(2.0, "GIMBAL_DEVICE_INFORMATION")
@@ -70,10 +75,17 @@ def _stages(tester: UdpPeer) -> None:
     acks = [x for x in tester.recv(1.0, "COMMAND_ACK") if x.get_type() == "COMMAND_ACK"]
     assert acks and acks[-1].result == m.MAV_RESULT_UNSUPPORTED
 
+    next_hb = [0.0]
+
     def stream(seconds: float, flags: int, q, rates=(NAN, NAN, NAN)) -> list:
         out = []
         end = time.monotonic() + seconds
         while time.monotonic() < end:
+            if time.monotonic() >= next_hb[0]:
+                next_hb[0] = time.monotonic() + 1.0
+                tester.send(m.MAVLink_heartbeat_message(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, 0, 0, 4, 3))
+            tester.send(m.MAVLink_autopilot_state_for_gimbal_device_message(
+                0, 0, 0, [1.0, 0.0, 0.0, 0.0], 0, NAN, NAN, NAN, 0, NAN, 0, 0, 0.0))
             tester.send(m.MAVLink_gimbal_device_set_attitude_message(1, 154, flags, list(q), *rates))
             out += [x for x in tester.recv(0.05) if x.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
         return out

@@ -41,7 +41,7 @@ def setup(mode=ProtocolMode.STANDALONE, sysid=0, compid=154, **link_kw):
     clock = SimClock()
     a, b = memory_pipe()
     link = Link(a, clock, source_system=sysid, source_component=compid, name="autopilot", **link_kw)
-    proto = GimbalProtocol(mode=mode, own_system=sysid, own_component=compid)
+    proto = GimbalProtocol(mode=mode, identity=link.identity)
     return clock, b, link, GimbalSide({"autopilot": link}, proto, clock)
 
 
@@ -272,14 +272,14 @@ def test_s53_286_consumed_with_target_0_or_own(target):
     clock, far, link, side = setup(sysid=1)
     far.write(state_286(Peer(1, 1), 5_000_000, 0.1, 0.2, 1.0, target))
     side.run(0.01)
-    cs = link.carrier_state()
+    cs = side.carrier()
     assert cs is not None and cs.source == "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE"
     assert cs.heading_rad == pytest.approx(1.0, abs=1e-5)
     clock, far, link, side = setup(sysid=1)
     far.write(state_286(Peer(1, 1), 5_000_000, target=(1, 155)))
     far.write(state_286(Peer(1, 190), 5_000_000))  # not from the autopilot
     side.run(0.01)
-    assert link.carrier_state() is None
+    assert side.carrier() is None
 
 
 def test_s54_request_286_after_2s_repeat_every_5s_fallback_attitude():
@@ -310,7 +310,7 @@ def test_s54_request_286_after_2s_repeat_every_5s_fallback_attitude():
     assert r286[0][1].param2 == 20000
     gaps = [b[0] - a[0] for a, b in zip(r286, r286[1:], strict=False)]
     assert len(gaps) >= 2 and all(g == pytest.approx(5.0, abs=0.05) for g in gaps)
-    cs = link.carrier_state()
+    cs = side.carrier()
     assert cs.source == "ATTITUDE_QUATERNION"
     assert quat_to_euler(cs.q_earth_body)[2] == pytest.approx(0.7, abs=1e-5)
     assert cs.rate_body_rad_s == pytest.approx((0.01, 0.02, 0.1), abs=1e-6)
@@ -319,7 +319,7 @@ def test_s54_request_286_after_2s_repeat_every_5s_fallback_attitude():
     for _ in range(400):
         far.write(state_286(ap, int(clock.now_s() * 1e6), yaw=-0.4))
         side.run(0.02, each=collect)
-    assert link.carrier_state().source == "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE"
+    assert side.carrier().source == "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE"
     assert len([1 for _, r in requests if r.param1 == 286]) == n
 
 
@@ -334,7 +334,7 @@ def test_s54_attitude_fallback_and_asks_for_attitude_when_nothing_comes():
     assert asked == {286, m.MAVLINK_MSG_ID_ATTITUDE}
     far.write(ap.encode(m.MAVLink_attitude_message(1000, 0.1, -0.1, 2.0, 0.0, 0.0, 0.3)))
     side.run(0.01)
-    cs = link.carrier_state()
+    cs = side.carrier()
     assert cs.source == "ATTITUDE" and cs.heading_rad == pytest.approx(2.0, abs=1e-6)
     assert cs.heading_rate_rad_s == pytest.approx(0.3 * math.cos(0.1) / math.cos(-0.1), abs=1e-6)
 
@@ -344,11 +344,11 @@ def test_s55_stale_attitude():
     ap = Peer(1, 1)
     far.write(state_286(ap, 1_000_000, yaw=0.5))
     side.run(0.01)
-    assert link.carrier_state() is not None
+    assert side.carrier() is not None
     side.run(0.45)
-    assert link.carrier_state() is not None
+    assert side.carrier() is not None
     side.run(0.1)
-    assert link.carrier_state() is None  # older than 0.5 s
+    assert side.carrier() is None  # older than 0.5 s
     # ...which the app turns into an unknown heading: 285 then drops 128 and sends NaN delta_yaw
     p = GimbalProtocol(own_system=1)
     st = on_wire(p.tick(0.0, gimbal_state(heading_deg=None))[1].msg)
@@ -367,8 +367,8 @@ def test_286_time_aligned_to_the_app_clock():
         arrival = t_valid + rng.uniform(0.001, 0.020)
         clock.advance_to(arrival)
         far.write(state_286(ap, int((t_valid + 100.0) * 1e6)))
-        link.poll()
-        cs = link.carrier_state()
+        side.step()
+        cs = side.carrier()
         assert cs.t_s <= cs.received_s == arrival
     assert cs.t_s == pytest.approx(t_valid, abs=0.003)
 

@@ -132,9 +132,10 @@ def test_stale_autopilot_data_turns_feedforward_and_earth_yaw_off():
     assert cmd.pitch_joint_rate_rad_s != 0.0  # fresh: feedforward acts
     state = st.state(0.1, HOLD, old, (0.0, 0.0), GimbalDeviceError.NONE)
     assert state.vehicle_heading_rad == pytest.approx(1.0) and state.yaw_earth_rad is not None
-    cmd = st.update(sample(0.6), HOLD, old, (0.0, 0.0))  # 0.6 s old
+    # the vehicle module publishes no attitude once it is stale (its one staleness rule)
+    cmd = st.update(sample(0.6), HOLD, None, (0.0, 0.0))
     assert (cmd.pitch_joint_rate_rad_s, cmd.yaw_joint_rate_rad_s) == (0.0, 0.0)
-    state = st.state(0.6, HOLD, old, (0.0, 0.0), GimbalDeviceError.NONE)
+    state = st.state(0.6, HOLD, None, (0.0, 0.0), GimbalDeviceError.NONE)
     assert state.vehicle_heading_rad is None and state.yaw_earth_rad is None
     assert state.details["carrier_fresh"] is False
     # and with the feedforward switched off in the config, fresh data does not drive the joints either
@@ -149,15 +150,16 @@ def test_stale_heading_freezes_the_locked_yaw_and_dead_reckons_it():
     c = carrier(0.0, (0.0, 0.0, 0.0), heading=D(10.0))
     st.update(sample(0.001), lock, c, (0.0, 0.0))
     assert st.shaper.yaw_frame is YawFrame.EARTH and st.camera_yaw_earth_rad == pytest.approx(D(10.0), abs=1e-6)
-    # autopilot silent; the camera turns 0.2 rad/s in yaw: earth yaw is carried on by the gyro
+    # autopilot silent (no attitude published); the camera turns 0.2 rad/s in yaw: earth yaw is carried
+    # on by the gyro
     t = 0.6
     for _ in range(100):
-        st.update(sample(t, gyro=(0.0, 0.0, 0.2)), lock, c, (0.0, 0.0))
+        st.update(sample(t, gyro=(0.0, 0.0, 0.2)), lock, None, (0.0, 0.0))
         t += DT
     assert st.shaper.yaw_earth_unavailable
     # (the first stale step spans the 0.6 s gap, limited to 50 ms)
     assert st.camera_yaw_earth_rad == pytest.approx(D(10.0) + 0.2 * (0.05 + 99 * DT), abs=2e-3)
-    assert st.state(t, lock, c, (0.0, 0.0), GimbalDeviceError.NONE).yaw_earth_rad is None
+    assert st.state(t, lock, None, (0.0, 0.0), GimbalDeviceError.NONE).yaw_earth_rad is None
 
 
 # ---------------------------------------------------------------- limits, anti-windup, divisor, retract

@@ -1,0 +1,327 @@
+"""The vehicle module: identity and vehicle data only from the autopilot, its clock mapped onto ours.
+
+Spoofing: a ground station (or anything on the GCS link) that claims to be the autopilot must not
+re-target the gimbal, move its carrier attitude or ROI, or override the autopilot's device setpoint; an
+unsigned copy is refused when signing is on. Clocks: an autopilot whose boot clock runs 5 % slow or fast,
+reboots, or stamps zero keeps the carrier fresh; the PX4 recording (clock at 0.982x) likewise.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import pytest
+
+from mavgimbal.clock import SimClock
+from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
+from mavgimbal.link import Link, Signing, memory_pipe
+from mavgimbal.rotations import euler_to_quat
+from mavgimbal.vehicle import ClockAligner, Identity, Vehicle, normalised
+from sitl.autopilot import SimulatedAutopilot
+from sitl.motion import CarrierTruth, still
+from tests.mavpeer import NAN, GimbalSide, Peer, m
+
+PX4_DIR = "/work/shared/data/px4"
+AP, SPOOF = Peer(1, 1), Peer(1, 1)  # the spoofer claims the autopilot's ids on the other link
+OTHER_AP = Peer(42, 1)
+
+
+def world(mode=ProtocolMode.STANDALONE, signing=None, **link_cfg):
+    """Our component with an autopilot link and a GCS link (one identity), the far ends, the side."""
+    clock = SimClock()
+    ident = Identity(0)
+    ap_far, ap_end = memory_pipe()
+    gcs_far, gcs_end = memory_pipe()
+    links = {"autopilot": Link(ap_end, clock, name="autopilot", identity=ident, signing=signing, config=link_cfg),
+             "gcs": Link(gcs_end, clock, name="gcs", identity=ident, signing=signing, config=link_cfg)}
+    proto = GimbalProtocol(mode=mode, identity=ident)
+    side = GimbalSide(links, proto, clock)
+    return clock, ap_far, gcs_far, links, side
+
+
+def hb(peer, mav_type=m.MAV_TYPE_QUADROTOR, autopilot=m.MAV_AUTOPILOT_PX4):
+    return peer.encode(m.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, m.MAV_STATE_ACTIVE, 3))
+
+
+def s286(peer, t_us, yaw=0.0, q=None):
+    q = list(q) if q is not None else list(euler_to_quat(0.0, 0.0, yaw))
+    return peer.encode(m.MAVLink_autopilot_state_for_gimbal_device_message(
+        0, 0, t_us, q, 0, NAN, NAN, NAN, 0, NAN, 0, 0, 0.0))
+
+
+def position(peer, lat_deg):
+    return peer.encode(m.MAVLink_global_position_int_message(0, int(lat_deg * 1e7), 85_455_000, 500_000,
+                                                             20_000, 0, 0, 0, 0))
+
+
+def boot(clock, ap_far, side):
+    ap_far.write(hb(AP))
+    ap_far.write(s286(AP, 1_000_000, yaw=0.3))
+    ap_far.write(position(AP, 47.0))
+    side.run(0.05)
+    assert side.vehicle.autopilot == (1, 1) and side.proto.own_system == 1
+
+
+def test_identity_and_carrier_come_from_the_autopilot_link():
+    clock, ap_far, gcs_far, links, side = world()
+    gcs_far.write(hb(OTHER_AP))  # an "autopilot" on the GCS link first: not believed
+    side.run(0.05)
+    assert not side.proto.identity.known and side.vehicle.autopilot is None
+    boot(clock, ap_far, side)
+    assert side.carrier().heading_rad == pytest.approx(0.3, abs=1e-6)
+    assert links["gcs"].counters["untrusted_refused"] == 1
+    assert side.vehicle.refused["HEARTBEAT"] == 1
+
+
+def test_spoofed_heartbeat_on_the_gcs_link_does_not_retarget_the_gimbal():
+    clock, ap_far, gcs_far, links, side = world()
+    boot(clock, ap_far, side)
+    for _ in range(25):  # a 5 Hz spoofer for 5 s
+        gcs_far.write(hb(OTHER_AP))
+        ap_far.write(s286(AP, int((1.0 + clock.now_s()) * 1e6)))
+        side.run(0.2)
+    assert side.proto.own_system == 1 and links["gcs"].system_id == 1
+    assert links["gcs"].counters["untrusted_refused"] == 25
+    # a command to system 1 is still answered
+    gcs = Peer(255, 190)
+    gcs_far.write(gcs.encode(m.MAVLink_command_long_message(1, 154, m.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                            m.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION,
+                                                            0, 0, 0, 0, 0, 0)))
+    side.run(0.05)
+    acks = [x for x in gcs.parse(gcs_far.read()) if x.get_type() == "COMMAND_ACK"]
+    assert acks and acks[-1].result == m.MAV_RESULT_ACCEPTED
+
+
+def test_spoofed_attitude_and_position_on_the_gcs_link_are_ignored_and_counted():
+    clock, ap_far, gcs_far, links, side = world()
+    boot(clock, ap_far, side)
+    gcs_far.write(s286(SPOOF, 2_000_000, yaw=-1.2))
+    gcs_far.write(SPOOF.encode(m.MAVLink_attitude_message(2000, 0.0, 0.0, -1.2, 0.0, 0.0, 0.0)))
+    gcs_far.write(SPOOF.encode(m.MAVLink_attitude_quaternion_message(2000, *euler_to_quat(0.0, 0.0, -1.2),
+                                                                      0.0, 0.0, 0.0)))
+    gcs_far.write(position(SPOOF, 47.5))
+    side.run(0.05)
+    assert side.carrier().heading_rad == pytest.approx(0.3, abs=1e-6)
+    assert side.vehicle.state(clock.now_s()).position.lat_deg == pytest.approx(47.0)
+    assert side.proto.vehicle.position.lat_deg == pytest.approx(47.0)
+    assert links["gcs"].counters["untrusted_refused"] == 4
+    assert set(side.vehicle.refused) == {"AUTOPILOT_STATE_FOR_GIMBAL_DEVICE", "ATTITUDE", "ATTITUDE_QUATERNION",
+                                         "GLOBAL_POSITION_INT"}
+
+
+def test_spoofed_device_setpoint_on_the_gcs_link_does_not_override_the_autopilot():
+    clock, ap_far, gcs_far, links, side = world(ProtocolMode.DEVICE)
+    boot(clock, ap_far, side)
+
+    def setpoint(peer, pitch_rad):
+        return peer.encode(m.MAVLink_gimbal_device_set_attitude_message(
+            1, 154, 0, list(euler_to_quat(0.0, pitch_rad, 0.0)), NAN, NAN, NAN))
+
+    ap_far.write(setpoint(AP, -0.5))
+    side.run(0.05)
+    assert side.proto.setpoint.pitch_rad == pytest.approx(-0.5, abs=1e-4)
+    gcs_far.write(setpoint(SPOOF, 0.2))
+    side.run(0.05)
+    assert side.proto.setpoint.pitch_rad == pytest.approx(-0.5, abs=1e-4)
+    assert side.vehicle.refused["GIMBAL_DEVICE_SET_ATTITUDE"] == 1
+
+
+def test_with_signing_on_unsigned_autopilot_data_is_refused(tmp_path):
+    kf = tmp_path / "k"
+    kf.write_bytes(b"correct horse battery staple")
+    sig = Signing.from_config({"enabled": True, "key_file": str(kf)})
+    clock, ap_far, gcs_far, links, side = world(signing=sig)
+    side.vehicle.require_signed = True
+    ap_far.write(hb(AP))
+    ap_far.write(s286(AP, 1_000_000, yaw=0.3))
+    side.run(0.05)
+    assert side.vehicle.autopilot is None and side.carrier() is None
+    assert links["autopilot"].counters["untrusted_refused"] == 2
+    signed = Peer(1, 1)
+    signed.mav.signing.secret_key, signed.mav.signing.sign_outgoing = sig.key, True
+    signed.mav.signing.link_id = 1
+    signed.mav.signing.timestamp = sig.timestamp
+    ap_far.write(hb(signed))
+    ap_far.write(s286(signed, 1_100_000, yaw=0.3))
+    side.run(0.05)
+    assert side.vehicle.autopilot == (1, 1) and side.carrier() is not None
+
+
+def test_signing_on_is_read_from_the_link_config():
+    v = Vehicle({"signing": {"enabled": True, "key_file": "x"}}, Identity(0))
+    assert v.require_signed
+    assert not Vehicle({}, Identity(0)).require_signed
+
+
+def test_a_second_autopilot_is_followed_only_after_the_first_fell_silent():
+    clock, ap_far, gcs_far, links, side = world(autopilot_lost_s=3.0)
+    boot(clock, ap_far, side)
+    for _ in range(10):
+        ap_far.write(hb(AP))
+        ap_far.write(hb(OTHER_AP))
+        side.run(0.5)
+    assert side.vehicle.autopilot == (1, 1) and side.proto.own_system == 1
+    for _ in range(10):  # the first is gone
+        ap_far.write(hb(OTHER_AP))
+        side.run(0.5)
+    assert side.vehicle.autopilot == (42, 1) and side.proto.own_system == 42
+
+
+def test_not_an_autopilot_heartbeat_passes_and_teaches_nothing():
+    clock, ap_far, gcs_far, links, side = world()
+    ap_far.write(hb(Peer(1, 1), m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID))
+    ap_far.write(hb(Peer(1, 1), m.MAV_TYPE_CAMERA, m.MAV_AUTOPILOT_PX4))
+    side.run(0.05)
+    assert side.vehicle.autopilot is None and links["autopilot"].counters["untrusted_refused"] == 0
+
+
+def test_autopilot_quaternions_are_normalised_or_refused():
+    q = euler_to_quat(0.1, -0.2, 0.7)
+    assert normalised(tuple(1.05 * c for c in q)) == pytest.approx(q, abs=1e-9)
+    assert normalised(tuple(1.2 * c for c in q)) is None
+    assert normalised((NAN, 0.0, 0.0, 1.0)) is None
+    clock, ap_far, gcs_far, links, side = world()
+    boot(clock, ap_far, side)
+    ap_far.write(s286(AP, 1_100_000, q=[1.08 * c for c in euler_to_quat(0.0, 0.0, 0.9)]))
+    side.run(0.05)
+    cs = side.carrier()
+    assert cs.heading_rad == pytest.approx(0.9, abs=1e-6)
+    assert math.sqrt(sum(c * c for c in cs.q_earth_body)) == pytest.approx(1.0, abs=1e-12)
+    ap_far.write(s286(AP, 1_200_000, q=[1.15 * c for c in euler_to_quat(0.0, 0.0, -0.9)]))
+    side.run(0.05)
+    assert side.carrier().heading_rad == pytest.approx(0.9, abs=1e-6)
+    assert side.vehicle.counters["bad_quaternion"] == 1
+
+
+def test_requests_to_the_announced_id_are_answered_while_switching():
+    clock, ap_far, gcs_far, links, side = world(sysid_wait_s=0.5)
+    gcs = Peer(255, 190)
+    side.run(1.0)  # no autopilot: we announce ourselves as system 1
+    assert side.proto.identity.fallback
+    ap33 = Peer(33, 1)
+    ap_far.write(hb(ap33))
+    side.run(0.05)
+    assert side.proto.own_system == 33
+    # a peer that found us as system 1 asks once more, addressed to 1
+    gcs_far.write(gcs.encode(m.MAVLink_command_long_message(1, 154, m.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                            m.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION,
+                                                            0, 0, 0, 0, 0, 0)))
+    side.run(0.05)
+    info = [x for x in gcs.parse(gcs_far.read()) if x.get_type() == "GIMBAL_DEVICE_INFORMATION"]
+    assert info and info[-1].get_srcSystem() == 33
+
+
+# ---------------------------------------------------------------- clocks
+
+
+def _fly(clock_rate: float, minutes: float, reboot_at_s: float | None = None) -> tuple[float, float, int]:
+    """An autopilot whose boot clock runs at `clock_rate` x ours, through Link + Vehicle; returns the
+    worst age (now - t_s) after the first report, the worst time without an attitude, and resets."""
+    clock = SimClock(5.0)
+    ap_end, app_end = memory_pipe()
+    autopilot = SimulatedAutopilot(ap_end, boot_s=-200.0, clock_rate=clock_rate)
+    link = Link(app_end, clock, name="autopilot", identity=Identity(0))
+    side = GimbalSide({"autopilot": link}, GimbalProtocol(identity=link.identity), clock)
+    truth: CarrierTruth = still().truth(0.0)
+    worst_age, worst_missing, missing_since = 0.0, 0.0, None
+    seen = False
+    dt = 0.01
+    for k in range(int(minutes * 60 / dt)):
+        now = clock.now_s()
+        if reboot_at_s is not None and abs(now - 5.0 - reboot_at_s) < dt / 2:
+            autopilot.reboot(now)
+        autopilot.step(now, truth)
+        side.service.service(now)
+        cs = side.vehicle.state(now).attitude
+        if cs is not None:
+            seen = True
+            worst_age = max(worst_age, now - cs.t_s)
+            missing_since = None
+        elif seen:
+            missing_since = now if missing_since is None else missing_since
+            worst_missing = max(worst_missing, now - missing_since)
+        clock.advance_to(5.0 + (k + 1) * dt)
+    return worst_age, worst_missing, side.vehicle._aligner286.resets
+
+
+@pytest.mark.parametrize("rate", [0.95, 1.0, 1.05])
+def test_carrier_stays_fresh_for_10_minutes_whatever_the_autopilots_clock_rate(rate):
+    worst_age, worst_missing, resets = _fly(rate, 10.0)
+    assert worst_missing == 0.0
+    assert worst_age < 0.05, worst_age  # 50 Hz reports, stepped at 100 Hz: ~20 ms, never drifting
+    assert resets == 0
+
+
+def test_carrier_stays_fresh_across_an_autopilot_reboot():
+    worst_age, worst_missing, resets = _fly(1.02, 2.0, reboot_at_s=60.0)
+    assert worst_missing == 0.0 and worst_age < 0.05 and resets == 1
+
+
+def test_aligner_finds_the_skew_despite_late_bursts():
+    import random
+
+    rng = random.Random(7)
+    a = ClockAligner()
+    for i in range(3000):  # 60 s at 50 Hz, sender clock 0.982x, 1-15 ms delay, 5 % of them 300 ms late
+        t = 10.0 + i * 0.02
+        delay = rng.uniform(0.001, 0.015) + (0.3 if rng.random() < 0.05 else 0.0)
+        got = a.align(100.0 + 0.982 * t, t + delay)
+        assert t - 1e-9 <= got + 0.2 + 1e-9 and got <= t + delay
+    assert a.skew == pytest.approx(1 / 0.982 - 1, abs=2e-3)
+    assert got == pytest.approx(t, abs=0.01)
+
+
+def test_zero_or_repeated_stamps_mean_arrival_time():
+    a = ClockAligner()
+    assert a.align(0.0, 5.0) is None
+    assert a.align(1.0, 5.01) == pytest.approx(5.01)
+    assert a.align(1.0, 5.02) is None  # not after the previous one
+    clock, ap_far, gcs_far, links, side = world()
+    ap_far.write(hb(AP))
+    for _ in range(100):  # a tester that stamps every report with time_boot_us = 0
+        ap_far.write(s286(AP, 0, yaw=0.4))
+        side.run(0.02)
+        cs = side.carrier()
+        assert cs is not None and clock.now_s() - cs.t_s < 0.03
+    assert side.vehicle.counters["unknown_time"] == 100
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(PX4_DIR, "autopilot_to_gimbal.tlog")),
+                    reason="PX4 recording not available")
+def test_px4_recording_keeps_the_carrier_fresh_after_the_first_report():
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    rec = mavutil.mavlink_connection(os.path.join(PX4_DIR, "autopilot_to_gimbal.tlog"), dialect="ardupilotmega")
+    frames = []
+    while (msg := rec.recv_match()) is not None:
+        frames.append((msg._timestamp, bytes(msg.get_msgbuf())))
+    rec.close()
+    t0 = frames[0][0]
+    clock = SimClock()
+    far, app_end = memory_pipe()
+    link = Link(app_end, clock, name="autopilot", identity=Identity(0))
+    side = GimbalSide({"autopilot": link}, GimbalProtocol(ProtocolMode.DEVICE, identity=link.identity), clock)
+    first = None
+    worst_age = 0.0
+    i = 0
+    end = frames[-1][0] - t0
+    t = 0.0
+    while t <= end:
+        while i < len(frames) and frames[i][0] - t0 <= t:
+            far.write(frames[i][1])
+            i += 1
+        clock.advance_to(t)
+        side.step()
+        cs = side.carrier()
+        if first is None and cs is not None:
+            first = t
+        if first is not None:
+            assert cs is not None, f"carrier stale at {t:.2f} s"
+            worst_age = max(worst_age, t - cs.t_s)
+        t += 0.005
+    assert first is not None and first < 2.0
+    assert worst_age < 0.3, worst_age
+    assert side.vehicle.autopilot == (1, 1)
+    assert side.vehicle._aligner286.skew == pytest.approx(1 / 0.982 - 1, abs=5e-3)
