@@ -41,6 +41,7 @@ from mavgimbal.clock import Clock
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.rotations import euler_to_quat, quat_to_euler  # MAVLink's Z-Y-X, Hamilton (w, x, y, z)
 from mavgimbal.schema import Key, Section
+from mavgimbal.vehicle import CONFIG as VEHICLE_CONFIG
 from mavgimbal.vehicle import MAV_COMP_ID_GIMBAL, Identity
 
 log = logging.getLogger("mavgimbal.link")
@@ -63,27 +64,14 @@ CONFIG: Section = {
                      max=255),
     "component_id": Key(154, "our MAVLink component id (154 = MAV_COMP_ID_GIMBAL; 171-175 for gimbals "
                         "2-6; 0-6 are not allowed)", int, min=7, max=255),
-    "autopilot_component_id": Key(1, "component id of the autopilot", min=1, max=255),
     "sysid_wait_s": Key(3.0, "how long to stay silent waiting for the autopilot's HEARTBEAT before "
                         "falling back to system id 1", min=0.0, max=600.0),
     "link_timeout_s": Key(3.0, "a link with no valid message for this long is reported lost",
                           min=0.5, max=60.0),
     "reconnect_interval_s": Key(1.0, "how often a failed transport is re-opened", min=0.1, max=60.0),
-    "carrier_timeout_s": Key(0.5, "the autopilot's attitude that arrived longer ago than this is stale (no "
-                             "feedforward, no earth-frame yaw; protocol §14 H 55)", min=0.05, max=10.0),
-    "position_timeout_s": Key(2.0, "the autopilot's GLOBAL_POSITION_INT that arrived longer ago than this is "
-                              "unknown (no ROI pointing)", min=0.1, max=60.0),
-    "autopilot_lost_s": Key(5.0, "an autopilot silent (no HEARTBEAT) this long is forgotten; then another "
-                            "autopilot's HEARTBEAT on the autopilot link may take its place", min=1.0, max=600.0),
     "heartbeat_hz": Key(1.0, "rate of our HEARTBEAT on every link (MAVLink's default is 1 Hz; some test tools "
                         "expect the type within 0.1 s of connecting and need 10)", min=0.1, max=50.0),
-    "request_autopilot_state_after_s": Key(2.0, "ask for AUTOPILOT_STATE_FOR_GIMBAL_DEVICE when it has "
-                                           "not arrived this long after the autopilot's HEARTBEAT",
-                                           min=0.1, max=60.0),
-    "request_repeat_s": Key(5.0, "repeat that request this often while the message is absent",
-                            min=0.5, max=600.0),
-    "autopilot_state_interval_us": Key(20000, "interval asked for AUTOPILOT_STATE_FOR_GIMBAL_DEVICE",
-                                       min=1000, max=1_000_000),
+    **VEHICLE_CONFIG,  # the autopilot side's keys (vehicle.Vehicle reads them)
     "signing": {
         "enabled": Key(False, "sign outgoing frames and reject unsigned/wrongly signed commands and "
                        "setpoints"),

@@ -37,11 +37,30 @@ from typing import Any
 
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.rotations import euler_to_quat, quat_to_euler
+from mavgimbal.schema import Key, Section, defaults
 from mavgimbal.types import CarrierState, VehiclePosition, VehicleState
 
 log = logging.getLogger("mavgimbal.vehicle")
 
 MAV_COMP_ID_GIMBAL = mavlink.MAV_COMP_ID_GIMBAL
+
+# the vehicle's keys, part of the config's `link` section (the autopilot is reached over that link)
+CONFIG: Section = {
+    "autopilot_component_id": Key(1, "component id of the autopilot", min=1, max=255),
+    "carrier_timeout_s": Key(0.5, "the autopilot's attitude that arrived longer ago than this is stale (no "
+                             "feedforward, no earth-frame yaw; protocol §14 H 55)", min=0.05, max=10.0),
+    "position_timeout_s": Key(2.0, "the autopilot's GLOBAL_POSITION_INT that arrived longer ago than this is "
+                              "unknown (no ROI pointing)", min=0.1, max=60.0),
+    "autopilot_lost_s": Key(5.0, "an autopilot silent (no HEARTBEAT) this long is forgotten; then another "
+                            "autopilot's HEARTBEAT on the autopilot link may take its place", min=1.0, max=600.0),
+    "request_autopilot_state_after_s": Key(2.0, "ask for AUTOPILOT_STATE_FOR_GIMBAL_DEVICE when it has "
+                                           "not arrived this long after the autopilot's HEARTBEAT",
+                                           min=0.1, max=60.0),
+    "request_repeat_s": Key(5.0, "repeat that request this often while the message is absent",
+                            min=0.5, max=600.0),
+    "autopilot_state_interval_us": Key(20000, "interval asked for AUTOPILOT_STATE_FOR_GIMBAL_DEVICE",
+                                       min=1000, max=1_000_000),
+}
 NAN = float("nan")
 
 # HEARTBEAT types of components that are not a vehicle's flight controller (MAV_TYPE)
@@ -136,10 +155,11 @@ class ClockAligner:
     transport delay (always >= 0). Its lower envelope is what the clocks differ by; it moves linearly
     when the sender's clock runs at another rate (SITL lockstep falling behind or `--speedup`, crystal
     error). Each `BIN_S` of sender time keeps its smallest offset (the least-delayed message); a robust
-    line (Theil-Sen: median of pairwise slopes, median intercept) through the last `WINDOW_BINS` minima
-    gives offset and skew, so a few late bursts cannot tilt it. Until two bins are complete each
-    message is taken at its arrival time. A sender stamp that jumps back more
-    than `JUMP_S` (a reboot), or a message that disagrees with the line by more than `JUMP_S`, resets it.
+    line through the last `WINDOW_BINS` minima gives skew and offset: its slope is the Theil-Sen
+    estimate (median of pairwise slopes, so a few late bursts cannot tilt it), its intercept the lower
+    envelope (the least-delayed bin). Until two bins are complete, the open bin's smallest offset is
+    used. A sender stamp that jumps back more than `JUMP_S` (a reboot), or a message that disagrees
+    with the line by more than `JUMP_S`, resets it.
 
     Alignment can never make fresh data stale: the result is clamped into
     ``[arrival - MAX_DELAY_S, arrival]``, so the age of a sample is bounded by when it arrived.
@@ -169,12 +189,15 @@ class ClockAligner:
             slopes = [(b[1] - a[1]) / (b[0] - a[0]) for i, a in enumerate(pts) for b in pts[i + 1:]
                       if b[0] - a[0] > 1e-6]
             self.skew = statistics.median(slopes) if slopes else 0.0
-        self._intercept = statistics.median(y - self.skew * x for x, y in pts)
+        # the lower envelope: the least-delayed bin sets the line, so the aligned times of consecutive
+        # messages are spaced as their stamps (their differences feed the stabilizer's rate derivatives)
+        self._intercept = min(y - self.skew * x for x, y in pts)
 
-    def predicted_offset_s(self, sender_s: float, offset_s: float) -> float:
-        """The clock offset at `sender_s`; `offset_s` (this message's) until a line has been fitted."""
+    def predicted_offset_s(self, sender_s: float) -> float:
+        """The clock offset at `sender_s`: from the line once two bins are complete, until then the
+        smallest offset of the open bin."""
         if self._intercept is None or len(self._bins) < 2:
-            return offset_s
+            return self._bin_min[1]
         return self._intercept + self.skew * sender_s
 
     def align(self, sender_s: float, now_s: float) -> float | None:
@@ -187,8 +210,7 @@ class ClockAligner:
             self.resets += 1  # the sender rebooted
             self._reset()
         offset = now_s - sender_s
-        if self._last_sender is not None and abs(offset - self.predicted_offset_s(sender_s, self._bin_min[1])) > \
-                self.JUMP_S:
+        if self._last_sender is not None and abs(offset - self.predicted_offset_s(sender_s)) > self.JUMP_S:
             self.resets += 1  # one of the clocks jumped
             self._reset()
         self._last_sender = sender_s
@@ -200,7 +222,7 @@ class ClockAligner:
             self._bin_start, self._bin_min = sender_s, (sender_s, offset)
         elif offset < self._bin_min[1]:
             self._bin_min = (sender_s, offset)
-        t = sender_s + self.predicted_offset_s(sender_s, offset)
+        t = sender_s + self.predicted_offset_s(sender_s)
         if t > now_s:
             return now_s
         low = now_s - self.MAX_DELAY_S
@@ -238,16 +260,13 @@ class Vehicle:
 
     def __init__(self, link_cfg: Mapping[str, Any], identity: Identity, autopilot_link: str = "autopilot",
                  *, signing: bool | None = None) -> None:
-        from mavgimbal.link import CONFIG as LINK_CONFIG  # the keys live in the link section
-        from mavgimbal.schema import defaults
-
-        cfg = defaults(LINK_CONFIG)
+        cfg = defaults(CONFIG)
         cfg.update({k: v for k, v in link_cfg.items() if k in cfg})
         self.cfg = cfg
         self.identity = identity
         self.autopilot_link = autopilot_link
         self.autopilot_compid = int(cfg["autopilot_component_id"])
-        self.require_signed = bool((cfg.get("signing") or {}).get("enabled")) if signing is None else signing
+        self.require_signed = bool((link_cfg.get("signing") or {}).get("enabled")) if signing is None else signing
         self.carrier_timeout_s = float(cfg["carrier_timeout_s"])
         self.position_timeout_s = float(cfg["position_timeout_s"])
         self.lost_after_s = float(cfg["autopilot_lost_s"])
@@ -311,10 +330,18 @@ class Vehicle:
         kind = msg.get_type()
         self.refused[kind] += 1
         self.counters["refused"] += 1
-        if self.refused[kind] == 1:
-            log.warning("%s: %s from %d/%d refused: only the autopilot%s on the %s link is believed "
-                        "(further ones are counted)", link_name, kind, src[0], src[1],
-                        " (signed)" if self.require_signed else "", self.autopilot_link)
+        if self.refused[kind] > 1:
+            return
+        expected = self._expected()
+        if link_name != self.autopilot_link:
+            why = f"only the {self.autopilot_link} link speaks for the autopilot"
+        elif self.require_signed and not getattr(msg, "_signed", False):
+            why = "not signed"
+        elif expected is None:
+            why = "no autopilot HEARTBEAT heard yet"
+        else:
+            why = f"not from the autopilot {expected[0]}/{expected[1]}"
+        log.warning("%s: %s from %d/%d refused: %s (further ones are counted)", link_name, kind, src[0], src[1], why)
 
     def _on_heartbeat(self, src: tuple[int, int], now_s: float) -> bool:
         if src[1] != self.autopilot_compid:

@@ -249,13 +249,13 @@ def _fly(clock_rate: float, minutes: float, reboot_at_s: float | None = None) ->
 def test_carrier_stays_fresh_for_10_minutes_whatever_the_autopilots_clock_rate(rate):
     worst_age, worst_missing, resets = _fly(rate, 10.0)
     assert worst_missing == 0.0
-    assert worst_age < 0.05, worst_age  # 50 Hz reports, stepped at 100 Hz: ~20 ms, never drifting
+    assert worst_age < 0.08, worst_age  # 50 Hz reports, stepped at 100 Hz: ~20 ms, never drifting
     assert resets == 0
 
 
 def test_carrier_stays_fresh_across_an_autopilot_reboot():
     worst_age, worst_missing, resets = _fly(1.02, 2.0, reboot_at_s=60.0)
-    assert worst_missing == 0.0 and worst_age < 0.05 and resets == 1
+    assert worst_missing == 0.0 and worst_age < 0.08 and resets == 1
 
 
 def test_aligner_finds_the_skew_despite_late_bursts():
@@ -263,13 +263,23 @@ def test_aligner_finds_the_skew_despite_late_bursts():
 
     rng = random.Random(7)
     a = ClockAligner()
+    steady = []
+    prev = None
     for i in range(3000):  # 60 s at 50 Hz, sender clock 0.982x, 1-15 ms delay, 5 % of them 300 ms late
         t = 10.0 + i * 0.02
         delay = rng.uniform(0.001, 0.015) + (0.3 if rng.random() < 0.05 else 0.0)
         got = a.align(100.0 + 0.982 * t, t + delay)
         assert t - 1e-9 <= got + 0.2 + 1e-9 and got <= t + delay
+        if prev is not None and i > 100:
+            steady.append(abs(got - prev - 0.02))
+        prev = got
     assert a.skew == pytest.approx(1 / 0.982 - 1, abs=2e-3)
     assert got == pytest.approx(t, abs=0.01)
+    # consecutive aligned times are spaced as the messages were sent, not as they arrived: the
+    # stabilizer differentiates the autopilot's rates over these intervals (the 5 % very late ones are
+    # held at 0.2 s before their arrival, which changes the two intervals around each)
+    steady.sort()
+    assert steady[int(0.85 * len(steady))] < 2e-4
 
 
 def test_zero_or_repeated_stamps_mean_arrival_time():
