@@ -35,7 +35,7 @@ LINK_SERVICE_DIVISOR = 2
 
 class GimbalApp:
     def __init__(self, clock: Clock, imu: Any, links: dict[str, Any], protocol: Any, stabilizer: Any,
-                 motors: MotorOutput, autopilot_link: str = "autopilot") -> None:
+                 motors: MotorOutput, autopilot_link: str = "autopilot", params: Any = None) -> None:
         self.clock = clock
         self.imu = imu
         self.links = links
@@ -43,6 +43,7 @@ class GimbalApp:
         self.stabilizer = stabilizer
         self.motors = motors
         self.autopilot_link = autopilot_link
+        self.params = params  # the MAVLink parameter service (mavgimbal.params), sees messages first
         self.imu_failure = GimbalDeviceError.NONE
         self.imu_faults: collections.Counter[str] = collections.Counter()
         self.cycles = 0
@@ -63,7 +64,8 @@ class GimbalApp:
     def _service_links(self, now_s: float) -> None:
         for name, link in self.links.items():
             for msg in link.poll():
-                self._route(self.protocol.handle(msg, now_s, name))
+                out = self.params.handle(msg, now_s, name) if self.params is not None else None
+                self._route(out if out is not None else self.protocol.handle(msg, now_s, name))
             link.tick(getattr(self.protocol, "system_status", None))  # HEARTBEAT.system_status
         ap = self.links.get(self.autopilot_link)
         if ap is not None and ap.system_id != self._system_id and getattr(ap, "system_id_known", True):
@@ -107,6 +109,8 @@ class GimbalApp:
             self._next_state_s = now + STATE_PERIOD_S
             self._state = self.stabilizer.state(now, setpoint, carrier, joints, self.imu_failure)
         self._route(self.protocol.tick(now, self._state))
+        if self.params is not None:
+            self._route(self.params.tick(now))
         return result
 
     def _on_fault(self, fault: ImuFault, now_s: float) -> None:

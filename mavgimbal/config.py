@@ -7,7 +7,7 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimator, gimbal_protocol, imu_adis, link, servo_output, stabilizer
+from mavgimbal import estimator, gimbal_protocol, imu_adis, link, params, servo_output, stabilizer
 from mavgimbal.schema import ConfigError, Key, Section, defaults, render_default, validate
 
 SCHEMA: Section = {
@@ -22,6 +22,7 @@ SCHEMA: Section = {
                        choices=("ardupilot-servo", "px4-actuator")),
         "servo": servo_output.CONFIG,
     },
+    "params": params.CONFIG,
 }
 
 HEADER = """\
@@ -54,4 +55,5 @@ def load(path: str | Path | None) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError([f"{p}: not valid YAML{where}: {problem}"]) from None
-    return validate(SCHEMA, data)
+    # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's
+    return validate(SCHEMA, params.merge_stored(data, p))

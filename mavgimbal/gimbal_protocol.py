@@ -276,6 +276,41 @@ class GimbalProtocol:
         limits = {k: stabilizer_cfg[k] for k in LIMIT_DEFAULTS if stabilizer_cfg and k in stabilizer_cfg}
         return cls(ProtocolMode(cfg.get("mode", "standalone")), own_system, own_component, cfg, **limits)
 
+    def apply_config(self, cfg: dict[str, Any], stabilizer_cfg: dict[str, Any] | None = None) -> None:
+        """New values of the ``protocol`` section (and the stabilizer's limits it reports), from a MAVLink
+        PARAM_SET: stream rates (unless SET_MESSAGE_INTERVAL changed them), status frame, stream timeout.
+        Mode, ids and capabilities are fixed for the run."""
+        for k in ("status_rate_hz", "manager_status_rate_hz", "status_yaw_frame", "stream_timeout_s"):
+            if k in cfg:
+                self.cfg[k] = cfg[k]
+        self.stream_timeout = float(self.cfg["stream_timeout_s"])
+        rates = {285: self.cfg["status_rate_hz"], 281: self.cfg["manager_status_rate_hz"]}
+        for mid in self.default_interval:
+            iv = int(round(1e6 / rates[mid]))
+            if self.interval_us[mid] == self.default_interval[mid]:
+                self.interval_us[mid] = iv
+            self.default_interval[mid] = iv
+        if stabilizer_cfg:
+            for k in LIMIT_DEFAULTS:
+                if k in stabilizer_cfg:
+                    self.cfg[k] = stabilizer_cfg[k]
+            self.pitch_min = self.cfg["pitch_min_deg"] * DEG
+            self.pitch_max = self.cfg["pitch_max_deg"] * DEG
+            self.yaw_min = self.cfg["yaw_min_deg"] * DEG
+            self.yaw_max = self.cfg["yaw_max_deg"] * DEG
+            self.max_rate = self.cfg["max_rate_dps"] * DEG
+
+    def may_configure(self, src: tuple[int, int], now_s: float) -> bool:
+        """Whether `src` may change parameters: while a client holds control (CONFIGURE) only it; in mode
+        B, while the autopilot's manager drives us (284 within no_manager_timeout_s), only that manager."""
+        if self.mode is ProtocolMode.DEVICE:
+            last = self._last_284_s
+            if last is None or now_s - last > float(self.cfg["no_manager_timeout_s"]):
+                return True
+            sysid = int(self.cfg["manager_system_id"]) or self.own_system
+            return src == (sysid, int(self.cfg["manager_component_id"]))
+        return self._in_control(src)
+
     # ------------------------------------------------------------ public state
 
     @property

@@ -19,6 +19,7 @@ from mavgimbal.gimbal_protocol import GimbalProtocol
 from mavgimbal.imu_adis import AdisError, open_imu
 from mavgimbal.link import LinkError, make_links
 from mavgimbal.motors import MotorCommand, MotorState, hardware_motor_output
+from mavgimbal.params import make_parameter_service
 from mavgimbal.stabilizer import Stabilizer, StabilizerParams
 from mavgimbal.types import ImuFault, ImuFaultKind
 
@@ -49,7 +50,9 @@ def build_app(cfg: dict[str, Any], clock: Any, bus: Any = None) -> GimbalApp:
                                           stabilizer_cfg=cfg["stabilizer"])
     stabilizer = Stabilizer(StabilizerParams(**cfg["stabilizer"]), cfg["estimator"])
     motors = hardware_motor_output(cfg["motors"], clock, autopilot.send, autopilot.system_id)
-    return GimbalApp(clock, imu, links, protocol, stabilizer, motors)
+    params = make_parameter_service(cfg, protocol=protocol, stabilizer=stabilizer,
+                                    own_component=cfg["link"]["component_id"])
+    return GimbalApp(clock, imu, links, protocol, stabilizer, motors, params=params)
 
 
 # A read that finds no new sample is retried after this share of the sample period, so the loop locks

@@ -503,7 +503,7 @@ def open_transport(connection: str, baud: int = 115200) -> Transport:
 
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC; signing time unit = 10 µs
 # messages whose unsigned or wrongly signed copies are never acted upon
-SIGNED_ONLY_IDS = frozenset({75, 76, 282, 284, 287, 288})
+SIGNED_ONLY_IDS = frozenset({23, 75, 76, 282, 284, 287, 288})  # 23: PARAM_SET
 
 
 def signing_time_now() -> int:

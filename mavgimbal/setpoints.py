@@ -196,6 +196,15 @@ class SetpointShaper:
         self.yaw_earth_rad: float | None = None
         self.yaw_earth_rate_rad_s: float | None = None
 
+    def apply_params(self, params: ShaperParams) -> None:
+        """New limits, slew rates and positions from the next cycle on; the references keep their state
+        (a new limit is reached at the slew limits, not in a step)."""
+        self.params = params
+
+    def apply_config(self, section_cfg: dict, path: str = "setpoints") -> None:
+        """`apply_params` from a validated CONFIG section (ConfigError as `ShaperParams.from_config`)."""
+        self.apply_params(ShaperParams.from_config(section_cfg, path))
+
     # ------------------------------------------------------------ outputs
 
     @property

@@ -290,21 +290,7 @@ class Stabilizer:
         self.p = p = params or StabilizerParams()
         self.attitude = make_attitude_estimator(p, estimator_config)
         self.shaper = SetpointShaper(p.shaper_params())
-        r = math.radians
-        self._ka = p.angle_gain_per_s
-        self._kp = p.rate_p_gain
-        self._ki = p.rate_i_gain_per_s
-        self._i_limit = r(p.integrator_limit_dps)
-        self._max_rate = r(p.max_rate_dps)
-        self._max_joint_rate = r(p.max_joint_rate_dps)
-        self._pitch_lim = (r(p.pitch_min_deg), r(p.pitch_max_deg))
-        self._yaw_lim = (-math.inf, math.inf) if p.yaw_continuous else (r(p.yaw_min_deg), r(p.yaw_max_deg))
-        lever = tuple(float(x) for x in p.imu_lever_arm_m)
-        if len(lever) != 3 or not all(math.isfinite(x) for x in lever):
-            raise ConfigError([f"stabilizer.imu_lever_arm_m: expected 3 finite numbers, got {list(p.imu_lever_arm_m)} "
-                               "(allowed: a list of 3 numbers)"])
-        self._lever = lever if any(lever) else None
-        self._feedforward = p.feedforward
+        self._take_params(p)
         self._i_y = 0.0  # rate integrators, pitch-frame y and z (rad/s)
         self._i_z = 0.0
         self._last_t: float | None = None
@@ -333,6 +319,43 @@ class Stabilizer:
         self.camera_yaw_vehicle_rad = 0.0
         self._yaw_earth_known = False
         self.retracted = False
+
+    def _take_params(self, p: StabilizerParams) -> None:
+        lever = tuple(float(x) for x in p.imu_lever_arm_m)
+        if len(lever) != 3 or not all(math.isfinite(x) for x in lever):
+            raise ConfigError([f"stabilizer.imu_lever_arm_m: expected 3 finite numbers, got {list(p.imu_lever_arm_m)} "
+                               "(allowed: a list of 3 numbers)"])
+        r = math.radians
+        self._ka = p.angle_gain_per_s
+        self._kp = p.rate_p_gain
+        self._ki = p.rate_i_gain_per_s
+        self._i_limit = r(p.integrator_limit_dps)
+        self._max_rate = r(p.max_rate_dps)
+        self._max_joint_rate = r(p.max_joint_rate_dps)
+        self._pitch_lim = (r(p.pitch_min_deg), r(p.pitch_max_deg))
+        self._yaw_lim = (-math.inf, math.inf) if p.yaw_continuous else (r(p.yaw_min_deg), r(p.yaw_max_deg))
+        self._lever = lever if any(lever) else None
+        self._feedforward = p.feedforward
+
+    def apply_config(self, section_cfg: dict[str, Any]) -> None:
+        """New values of the `stabilizer` section (a MAVLink PARAM_SET), used from the next control cycle.
+
+        Checked whole before anything changes (ConfigError as from the config file). The loop state —
+        rate integrators (bounded by a new limit), carrier fusion, the estimator's attitude and bias,
+        the shaped references — is kept, so a gain change does not kick the camera. The estimator's
+        kind is not changed here (that needs a restart); the Mahony filter's gains are.
+        """
+        p = StabilizerParams(**section_cfg)
+        shaper_params = p.shaper_params()
+        self._take_params(p)
+        self.p = p
+        self.shaper.apply_params(shaper_params)
+        il = self._i_limit
+        self._i_y = max(-il, min(il, self._i_y))
+        self._i_z = max(-il, min(il, self._i_z))
+        est = self.attitude
+        if isinstance(est, GravityMahonyEstimator) and p.estimator == "mahony":
+            est.kp, est.ki, est.gate = p.estimator_kp_per_s, p.estimator_ki_per_s2, p.accel_gate_m_s2
 
     # ------------------------------------------------------------ carrier
 

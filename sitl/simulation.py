@@ -32,6 +32,7 @@ from mavgimbal.clock import MonotonicClock, SimClock
 from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
 from mavgimbal.imu_adis import Adis16350
 from mavgimbal.link import Link, LinkError, memory_pipe, open_transport
+from mavgimbal.params import make_parameter_service
 from mavgimbal.rotations import wrap_pi
 from mavgimbal.stabilizer import Stabilizer, StabilizerParams
 from mavgimbal.types import SetpointMode, YawFrame
@@ -187,7 +188,9 @@ class Simulation:
         protocol = GimbalProtocol.from_config(protocol_cfg, link_cfg["system_id"], link_cfg["component_id"],
                                               stabilizer_cfg=st)
         self.stabilizer = Stabilizer(StabilizerParams(**st), cfg["estimator"])
-        self.app = GimbalApp(clock, driver, links, protocol, self.stabilizer, SimulatedMotors(self.plant))
+        self.app = GimbalApp(clock, driver, links, protocol, self.stabilizer, SimulatedMotors(self.plant),
+                             params=make_parameter_service(cfg, protocol=protocol, stabilizer=self.stabilizer,
+                                                           own_component=link_cfg["component_id"]))
 
         self.los_pitch = _Stats()
         self.los_heading = _Stats()
