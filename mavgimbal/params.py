@@ -49,6 +49,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
+
 from mavgimbal.gimbal_protocol import Outgoing
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.schema import ConfigError, Key, Section, validate
@@ -85,9 +87,6 @@ PARAMETER_KEYS: tuple[tuple[str, str, str], ...] = (
     ("GMB_CTRL_DIV", "stabilizer", "control_divisor"),
     ("GMB_FF_EN", "stabilizer", "feedforward"),
     ("GMB_CAR_TMO", "stabilizer", "carrier_timeout_s"),
-    ("GMB_EST_KP", "stabilizer", "estimator_kp_per_s"),
-    ("GMB_EST_KI", "stabilizer", "estimator_ki_per_s2"),
-    ("GMB_ACC_GATE", "stabilizer", "accel_gate_m_s2"),
     ("GMB_PITCH_MIN", "stabilizer", "pitch_min_deg"),
     ("GMB_PITCH_MAX", "stabilizer", "pitch_max_deg"),
     ("GMB_YAW_MIN", "stabilizer", "yaw_min_deg"),
@@ -105,6 +104,18 @@ PARAMETER_KEYS: tuple[tuple[str, str, str], ...] = (
     ("GMB_MGR_RATE", "protocol", "manager_status_rate_hz"),
     ("GMB_STAT_FRAME", "protocol", "status_yaw_frame"),
     ("GMB_STREAM_TMO", "protocol", "stream_timeout_s"),
+    # the estimators' main gains (the one the stabilizer runs takes them at once, keeping its state)
+    ("GMB_MAH_KP", "estimator.mahony", "kp_per_s"),
+    ("GMB_MAH_KI", "estimator.mahony", "ki_per_s2"),
+    ("GMB_MAH_GATE", "estimator.mahony", "gate_m_s2"),
+    ("GMB_TILT_TAU", "estimator.tilt", "tau_acc_s"),
+    ("GMB_TILT_GATE", "estimator.tilt", "gate_angle_deg"),
+    ("GMB_TILT_BIAS", "estimator.tilt", "bias_gain_per_s"),
+    ("GMB_KF_Q_ANG", "estimator.kalman", "q_angle"),
+    ("GMB_KF_Q_BIAS", "estimator.kalman", "q_bias"),
+    ("GMB_KF_R", "estimator.kalman", "r_measure"),
+    ("GMB_PAPER_GAIN", "estimator.paper", "gain"),
+    ("GMB_PAPER_CLAMP", "estimator.paper", "clamp_deg"),
 )
 
 
@@ -159,7 +170,7 @@ def build_table(schema: Section, keys: tuple[tuple[str, str, str], ...] = PARAME
     for i, (name, section, key) in enumerate(keys):
         if len(name) > NAME_LEN or not name.isascii() or name.upper() != name:
             raise ValueError(f"parameter name {name!r}: at most {NAME_LEN} upper-case ASCII characters")
-        item = schema[section][key]
+        item = section_of(schema, section)[key]
         if not isinstance(item, Key):
             raise ValueError(f"{section}.{key} is a section, not a key")
         kind = item.value_kind()
@@ -194,6 +205,13 @@ def decode_int(value: float) -> int | None:
     return struct.unpack("<i", struct.pack("<f", value))[0]
 
 
+def section_of(tree: Mapping[str, Any], path: str) -> Any:
+    """The (sub)section at a dotted path: ``estimator.mahony``."""
+    for part in path.split("."):
+        tree = tree[part]
+    return tree
+
+
 def _param_id(name: str) -> bytes:
     return name.encode("ascii")
 
@@ -225,8 +243,9 @@ class ParameterService:
         self.table = table if table is not None else build_table(schema)
         self.by_name = {p.name: p for p in self.table}
         self.schema = schema
-        self.config = {section: dict(cfg[section]) for section in {p.section for p in self.table}}
-        self._base = {s: dict((base_cfg or cfg)[s]) for s in self.config}
+        sections = dict.fromkeys(p.section for p in self.table)
+        self.config = {s: dict(section_of(cfg, s)) for s in sections}
+        self._base = {s: dict(section_of(base_cfg or cfg, s)) for s in sections}
         pcfg = cfg.get("params") or {}
         self.storage_file: str | None = pcfg.get("file")
         self.persist = pcfg.get("persist", "on_request")
@@ -331,7 +350,9 @@ class ParameterService:
         if spec.param_type == REAL32:
             if not math.isfinite(value):
                 return _Bad(f"{spec.name}: {value} is not a finite number")
-            return float(value)
+            # the shortest decimal that is this float32 (0.05, not 0.05000000074505806): what the user
+            # typed, and what the stored file then shows
+            return float(str(np.float32(value)))
         n = decode_int(value)
         return n if n is not None else _Bad(f"{spec.name}: {value!r} is not an INT32 in either encoding")
 
@@ -391,11 +412,14 @@ class ParameterService:
             mavlink.MAV_CMD_PREFLIGHT_STORAGE, result, 0, 0, src[0], src[1]), link_name))
         return out
 
-    def stored_document(self) -> dict[str, dict[str, Any]]:
+    def stored_document(self) -> dict[str, Any]:
         """What `store` writes: every parameter's config key and value, by section."""
-        doc: dict[str, dict[str, Any]] = {}
+        doc: dict[str, Any] = {}
         for spec in self.table:
-            doc.setdefault(spec.section, {})[spec.key] = self.config[spec.section][spec.key]
+            node = doc
+            for part in spec.section.split("."):
+                node = node.setdefault(part, {})
+            node[spec.key] = self.config[spec.section][spec.key]
         return doc
 
     def store(self) -> str | None:
@@ -420,12 +444,18 @@ class ParameterService:
             doc = read_stored(self.storage_file)
         except ConfigError as exc:
             return "; ".join(exc.problems)
-        merged = {s: {**self.config[s], **(doc.get(s) or {})} for s in self.config}
+        merged = {}
+        for s in self.config:
+            try:
+                stored = section_of(doc, s)
+            except (KeyError, TypeError):
+                stored = {}
+            merged[s] = {**self.config[s], **(stored if isinstance(stored, dict) else {})}
         return self._reset(merged)
 
     def _reset(self, sections: Mapping[str, Mapping[str, Any]]) -> str | None:
         try:
-            checked = {s: validate(self.schema[s], dict(sections[s]), s) for s in self.config}  # type: ignore[arg-type]
+            checked = {s: validate(section_of(self.schema, s), dict(sections[s]), s) for s in self.config}
             for s, section in checked.items():
                 applier = self.appliers.get(s)
                 if applier is not None:
@@ -527,11 +557,14 @@ def merge_stored(data: Any, config_path: str | Path) -> Any:
     data = {**data, "params": {**data["params"], "file": str(path)}}
     if not path.exists():
         return data
-    stored = read_stored(path)
-    for section, values in stored.items():
-        base = data.get(section)
-        data[section] = {**base, **values} if isinstance(base, dict) else dict(values)
-    return data
+    return _deep_merge(data, read_stored(path))
+
+
+def _deep_merge(base: Any, over: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base) if isinstance(base, dict) else {}
+    for k, v in over.items():
+        out[k] = _deep_merge(out.get(k), v) if isinstance(v, dict) else v
+    return out
 
 
 def make_parameter_service(cfg: dict[str, Any], *, protocol: Any, stabilizer: Any,
@@ -539,6 +572,7 @@ def make_parameter_service(cfg: dict[str, Any], *, protocol: Any, stabilizer: An
     """The service wired to the app's owners: the stabilizer (gains, limits, slews, its estimator) and the
     protocol (stream rates, status frame, and the limits it reports)."""
     from mavgimbal import config as config_mod
+    from mavgimbal.estimation import ESTIMATORS
 
     stab_cfg = dict(cfg["stabilizer"])
     proto_cfg = dict(cfg["protocol"])
@@ -554,7 +588,10 @@ def make_parameter_service(cfg: dict[str, Any], *, protocol: Any, stabilizer: An
         proto_cfg.clear()
         proto_cfg.update(section)
 
+    def estimator_applier(kind: str) -> Applier:
+        return lambda section: stabilizer.apply_estimator_config(kind, section)
+
+    appliers: dict[str, Applier] = {"stabilizer": apply_stabilizer, "protocol": apply_protocol}
+    appliers.update({f"estimator.{kind}": estimator_applier(kind) for kind in ESTIMATORS})
     return ParameterService(cfg, config_mod.SCHEMA, own_system=lambda: protocol.own_system,
-                            own_component=own_component,
-                            appliers={"stabilizer": apply_stabilizer, "protocol": apply_protocol},
-                            authority=protocol)
+                            own_component=own_component, appliers=appliers, authority=protocol)

@@ -25,6 +25,7 @@ from mavgimbal.params import (
     encode_int,
     make_parameter_service,
     merge_stored,
+    section_of,
 )
 from mavgimbal.stabilizer import Stabilizer, StabilizerParams
 from sitl.simulation import SAMPLE_PERIOD_S, SimOptions, Simulation
@@ -53,7 +54,7 @@ def test_table_names_types_and_ranges_come_from_the_schema() -> None:
     assert len(table) == len(PARAMETER_KEYS) and len({p.name for p in table}) == len(table)
     for i, p in enumerate(table):
         assert p.index == i and len(p.name) <= 16 and p.name.startswith("GMB_")
-        assert p.schema_key is config.SCHEMA[p.section][p.key]
+        assert p.schema_key is section_of(config.SCHEMA, p.section)[p.key]
     types = {p.name: p.param_type for p in table}
     assert types["GMB_RATE_P"] == REAL32 and types["GMB_CTRL_DIV"] == INT32
     assert types["GMB_FF_EN"] == INT32 and types["GMB_STAT_FRAME"] == INT32
@@ -149,6 +150,24 @@ def test_int32_accepted_in_both_encodings() -> None:
     assert protocol.cfg["status_yaw_frame"] == "earth"
 
 
+def test_estimator_gain_rebuilds_the_running_estimator_from_its_state() -> None:
+    svc, _, stab = service()
+    assert stab.p.estimator == "mahony"
+    for _ in range(2000):
+        stab.attitude.update((0.01, -0.02, 0.0), (0.5, 0.0, -9.7), 1 / 819.2)
+    before = stab.attitude.state
+    svc.handle(psets("GMB_MAH_KP", 2.0), 1.0, "gcs")
+    assert stab.attitude.kp == 2.0 and stab.attitude.params["kp_per_s"] == 2.0
+    after = stab.attitude.state
+    assert after.values["bias_rad_s" if "bias_rad_s" in after.values else "bx"] == \
+        before.values["bias_rad_s" if "bias_rad_s" in before.values else "bx"]
+    assert after.values["_t_s"] == before.values["_t_s"]
+    # another estimator's parameter is stored for when it is selected; the running one is untouched
+    est = stab.attitude
+    svc.handle(psets("GMB_KF_R", 0.05), 1.0, "gcs")
+    assert stab.attitude is est and svc.value("GMB_KF_R") == 0.05
+
+
 def test_protocol_rates_and_limits_follow_their_parameters() -> None:
     svc, protocol, stab = service()
     svc.handle(psets("GMB_STAT_RATE", 25.0), 1.0, "gcs")
@@ -199,6 +218,8 @@ def test_storage_writes_atomically_only_on_request_and_load_reads_it_back(tmp_pa
     assert not list(tmp_path.glob(".*.tmp"))  # the temporary file was renamed, none left over
     again = config.load(cfg_file)
     assert again["stabilizer"]["rate_i_gain_per_s"] == 150.0 and again["stabilizer"]["rate_p_gain"] == 0.9
+    assert doc["estimator"]["mahony"]["kp_per_s"] == 1.2  # nested sections stored as in the config
+    assert again["estimator"]["tilt"] == config.default_config()["estimator"]["tilt"] | doc["estimator"]["tilt"]
     # reset to the config file's values (param1 = 2), then reload what is stored (param1 = 0)
     svc2, _, stab2 = service(again)
     svc2.handle(GCS.long(m.MAV_CMD_PREFLIGHT_STORAGE, 2), 1.0, "gcs")
