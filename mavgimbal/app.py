@@ -45,6 +45,9 @@ class GimbalApp:
         self.autopilot_link = autopilot_link
         self.imu_failure = GimbalDeviceError.NONE
         self.imu_faults: collections.Counter[str] = collections.Counter()
+        # reads that found no new sample within NO_DATA_FAILURE_S of the last one: the loop ran a
+        # little ahead of the part's sample clock, normal and not a fault
+        self.imu_retries = 0
         self.cycles = 0
         self._last_sample_s = clock.now_s()
         self._last_fault: ImuFault | None = None
@@ -110,9 +113,11 @@ class GimbalApp:
         return result
 
     def _on_fault(self, fault: ImuFault, now_s: float) -> None:
-        self.imu_faults[fault.kind.value] += 1
         silent_s = fault.t_s - self._last_sample_s
-        if fault.kind is not ImuFaultKind.NO_NEW_DATA or silent_s > NO_DATA_FAILURE_S:
+        if fault.kind is ImuFaultKind.NO_NEW_DATA and silent_s <= NO_DATA_FAILURE_S:
+            self.imu_retries += 1
+        else:
+            self.imu_faults[fault.kind.value] += 1
             if not self.imu_failure:
                 log.warning("IMU fault: %s %s", fault.kind.value, fault.detail)
             self.imu_failure = fault_failure_flags(fault)

@@ -39,20 +39,61 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _JournalFormatter(logging.Formatter):
+    """journald stamps each line itself: no time of ours, and the level as the sd-daemon(3) ``<N>``
+    prefix so `journalctl -p warning` filters on it."""
+
+    PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
+
+    def format(self, record: logging.LogRecord) -> str:
+        return f"<{self.PRIORITY.get(record.levelno, 6)}>{super().format(record)}"
+
+
+def stderr_is_journal() -> bool:
+    """stderr is connected to journald (systemd sets JOURNAL_STREAM to its device:inode, see
+    systemd.exec(5)), so the journal adds time and unit to every line."""
+    stream = os.environ.get("JOURNAL_STREAM", "")
+    dev, _, ino = stream.partition(":")
+    if not (dev.isdigit() and ino.isdigit()):
+        return False
+    try:
+        st = os.fstat(sys.stderr.fileno())
+    except (OSError, ValueError, AttributeError):
+        return False
+    return (st.st_dev, st.st_ino) == (int(dev), int(ino))
+
+
 def _configure_logging(verbose: int, quiet: bool) -> None:
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    handler = logging.StreamHandler(sys.stderr)
+    if stderr_is_journal():
+        handler.setFormatter(_JournalFormatter("%(levelname)s %(name)s: %(message)s"))
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logging.basicConfig(level=level, handlers=[handler])
+
+
+GLOBAL_FLAGS = ("-q", "--quiet", "-v", "--verbose")
+
+
+def _with_default_command(argv: list[str]) -> list[str]:
+    """Insert the default command when the first word after the global flags is an option (or there is
+    none): `mavgimbal`, `mavgimbal -v --duration 5`. A first word that is not an option is the
+    command, so a mistyped one gets argparse's "invalid choice" with the list."""
+    split = 0
+    while split < len(argv) and (argv[split] in GLOBAL_FLAGS or
+                                 (argv[split].startswith("-v") and set(argv[split][1:]) == {"v"})):
+        split += 1
+    if any(a in ("-h", "--help", "--version") for a in argv[:split + 1]):
+        return argv
+    if split == len(argv) or argv[split].startswith("-"):
+        return argv[:split] + [DEFAULT_COMMAND] + argv[split:]
+    return argv
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = _with_default_command(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
-    commands = set(parser._subparsers._group_actions[0].choices)  # type: ignore[union-attr]
-    # no command (or only options): the simulated gimbal is the embedded default
-    if not any(a in commands for a in argv) and not any(a in ("-h", "--help", "--version") for a in argv):
-        split = next((i for i, a in enumerate(argv) if a not in ("-q", "--quiet") and not a.startswith("-v")),
-                     len(argv))
-        argv = argv[:split] + [DEFAULT_COMMAND] + argv[split:]
     args = parser.parse_args(argv)
     _configure_logging(args.verbose, args.quiet)
     try:

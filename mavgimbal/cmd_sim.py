@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 from typing import Any
 
@@ -30,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--sway", action="append", default=[], metavar="AXIS:DEG:HZ",
                    help="sinusoidal carrier sway instead of the scenario's motion; AXIS roll, pitch or yaw; "
                    "repeatable")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
+    p.add_argument("--seed", type=int, default=0, help=f"seed of every random process, 0 .. {MAX_SEED} (default 0)")
     p.add_argument("--pitch", type=float, default=None, metavar="DEG", help="point the camera: pitch (up +)")
     p.add_argument("--yaw", type=float, default=None, metavar="DEG", help="point the camera: yaw (right +)")
     p.add_argument("--yaw-frame", choices=("vehicle", "earth"), default=None,
@@ -48,11 +49,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="with --autopilot: device = behind the autopilot's gimbal manager (ArduPilot "
                    "MNT1_TYPE 6, PX4 MNT_MODE_OUT 2); manager = our own manager + device (default: the "
                    "config's protocol.mode)")
+    p.add_argument("--autopilot-wait", type=float, default=10.0, metavar="S",
+                   help="with --autopilot: give up (exit 1) when no autopilot has been heard after this long "
+                   "(default 10 s)")
     p.add_argument("--config", metavar="FILE", help="YAML config (see `mavgimbal config --default`)")
     p.set_defaults(func=run)
 
 
+MAX_SEED = 2**32 - 1  # numpy's SeedSequence takes any non-negative integer; this keeps seeds portable
+MAX_DURATION_S = 86400.0
+
+
 def _status_line(sim: Any, t_s: float) -> None:
+    """The live status line, rewritten in place: only for a terminal (a log or a pipe gets no `\\r`)."""
     pitch, yaw = sim.last_camera_deg
     err_p, err_h = sim.last_error_deg
     sys.stderr.write(f"\rt {t_s:7.2f} s | camera pitch {pitch:+7.2f}° yaw {yaw:+7.2f}° | "
@@ -62,26 +71,38 @@ def _status_line(sim: Any, t_s: float) -> None:
 
 def _readable(summary: dict[str, Any]) -> str:
     los = summary["los_error_deg"]
+    cmd = summary["command"]
+    source = ("--pitch/--yaw through the simulated ground station" if cmd["source"] == "options"
+              else "what the gimbal protocol holds")
     lines = [
         f"scenario {summary['scenario']}  seed {summary['seed']}  "
         f"{'real time' if summary['realtime'] else 'lockstep'}",
         f"simulated {summary['simulated_s']:.2f} s in {summary['wall_s']:.2f} s wall "
         f"({summary['speedup']}x real time)",
-        f"command: pitch {summary['command']['pitch_deg']:+.1f}°, yaw {summary['command']['yaw_deg']:+.1f}° "
-        f"({summary['command']['yaw_frame']} frame)",
+        f"target: pitch {cmd['pitch_deg']:+.1f}°, yaw {cmd['yaw_deg']:+.1f}° ({cmd['yaw_frame']} frame; "
+        f"{source})",
         f"line-of-sight error after {summary['metrics_from_s']:.1f} s:  pitch RMS {los['pitch']['rms']:.3f}° "
         f"max {los['pitch']['max']:.3f}°   heading RMS {los['heading']['rms']:.3f}° max {los['heading']['max']:.3f}°",
-        "carrier motion RMS: " + ", ".join(f"{k} {v:.2f}°" for k, v in summary["carrier_motion_rms_deg"].items()),
+        "carrier motion RMS about its mean attitude: "
+        + ", ".join(f"{k} {v:.2f}°" for k, v in summary["carrier_motion_rms_deg"].items()),
     ]
+    if summary.get("stopped_by"):
+        lines.insert(1, f"stopped by {summary['stopped_by']}: partial run")
     if summary.get("autopilot"):
-        lines.insert(1, f"behind the autopilot at {summary['autopilot']} ({summary['protocol_mode']} mode); "
-                     "the carrier follows its reported attitude")
+        if summary.get("autopilot_heard"):
+            lines.insert(1, f"behind the autopilot at {summary['autopilot']} ({summary['protocol_mode']} mode); "
+                         "the carrier follows its reported attitude")
+        else:
+            lines.insert(1, f"NO AUTOPILOT heard at {summary['autopilot']}: the carrier stood still, nothing "
+                         "was tested against an autopilot")
     if "loop_period_ms" in summary:
         lp = summary["loop_period_ms"]
         lines.append(f"control loop period: median {lp['median']:.4f} ms, p99 {lp['p99']:.4f} ms "
                      f"(nominal {lp['nominal']:.4f} ms)")
     if summary["imu_faults"]:
         lines.append("IMU faults: " + ", ".join(f"{k} {v}" for k, v in summary["imu_faults"].items()))
+    if summary.get("realtime_setup"):
+        lines.append("real-time set-up: " + summary["realtime_setup"])
     return "\n".join(lines)
 
 
@@ -98,50 +119,103 @@ def _autopilot_option_problem(args: argparse.Namespace) -> str | None:
     return None
 
 
+def _sway_problem(sways: list[tuple[str, float, float]], gyro_range_dps: float) -> str | None:
+    """A sway whose peak carrier rate (sum over the axis of 2π·f·A) the ADIS16350 cannot measure at its
+    configured range (data sheet: ±75/±150/±300 °/s) cannot be stabilized: refused before the run."""
+    peak: dict[str, float] = {}
+    for axis, deg, hz in sways:
+        peak[axis] = peak.get(axis, 0.0) + 2.0 * math.pi * hz * abs(deg)
+    for axis, rate in peak.items():
+        if rate > gyro_range_dps:
+            return (f"--sway: peak {axis} rate {rate:.0f}°/s is beyond the gyro's ±{gyro_range_dps:g}°/s "
+                    "(imu.gyro_range_dps); lower DEG or HZ (peak rate = 2π·HZ·DEG)")
+    return None
+
+
+def argument_problem(args: argparse.Namespace, cfg: dict[str, Any]) -> str | None:
+    """The first option out of its range, named; None when every option is usable."""
+    from sitl.scenarios import SwaySpecError, parse_sway
+
+    if not (math.isfinite(args.duration) and 0.0 < args.duration <= MAX_DURATION_S):
+        return f"--duration {args.duration:g}: must be within 0 (exclusive) .. {MAX_DURATION_S:g} s"
+    if not 0 <= args.seed <= MAX_SEED:
+        return f"--seed {args.seed}: must be within 0 .. {MAX_SEED}"
+    if not (math.isfinite(args.autopilot_wait) and 0.0 < args.autopilot_wait <= 3600.0):
+        return f"--autopilot-wait {args.autopilot_wait:g}: must be within 0 (exclusive) .. 3600 s"
+    st = cfg["stabilizer"]
+    if args.pitch is not None and not (math.isfinite(args.pitch)
+                                       and st["pitch_min_deg"] <= args.pitch <= st["pitch_max_deg"]):
+        return (f"--pitch {args.pitch:g}: must be within the gimbal's pitch range {st['pitch_min_deg']:g} .. "
+                f"{st['pitch_max_deg']:g}° (stabilizer.pitch_min_deg/pitch_max_deg)")
+    if args.yaw is not None:
+        lo, hi = (-180.0, 180.0) if st["yaw_continuous"] else (st["yaw_min_deg"], st["yaw_max_deg"])
+        if args.yaw_frame == "earth":
+            lo, hi = -180.0, 180.0  # a heading: the joint limits apply to the vehicle-relative angle
+        if not (math.isfinite(args.yaw) and lo <= args.yaw <= hi):
+            return (f"--yaw {args.yaw:g}: must be within {lo:g} .. {hi:g}° "
+                    + ("(a heading)" if args.yaw_frame == "earth" else "(stabilizer.yaw_min_deg/yaw_max_deg)"))
+    try:
+        sways = [parse_sway(s) for s in args.sway]
+    except SwaySpecError as exc:
+        return str(exc)
+    problem = _sway_problem(sways, float(cfg["imu"]["gyro_range_dps"]))
+    if problem:
+        return problem
+    return _autopilot_option_problem(args)
+
+
+def _status_progress() -> Any:
+    return _status_line if sys.stderr.isatty() else None
+
+
 def run(args: argparse.Namespace) -> int:
-    from sitl.scenarios import DEFAULT_SCENARIO, SwaySpecError, parse_sway
+    from sitl.scenarios import DEFAULT_SCENARIO, parse_sway
     from sitl.simulation import SimOptions, Simulation
 
     try:
         cfg = config.load(args.config)
     except ConfigError as exc:
         return report_config_error(exc)
-    if not (math.isfinite(args.duration) and 0.0 < args.duration <= 86400.0):
-        print("error: --duration must be within 0 (exclusive) .. 86400 s", file=sys.stderr)
-        return 2
-    for name in ("pitch", "yaw"):
-        value = getattr(args, name)
-        if value is not None and not math.isfinite(value):
-            print(f"error: --{name} must be a finite number of degrees", file=sys.stderr)
-            return 2
-    try:
-        sways = [parse_sway(s) for s in args.sway]
-    except SwaySpecError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    problem = _autopilot_option_problem(args)
+    problem = argument_problem(args, cfg)
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
+    sways = [parse_sway(s) for s in args.sway]
     options = SimOptions(scenario=args.scenario or DEFAULT_SCENARIO, duration_s=args.duration, seed=args.seed,
                          realtime=args.realtime or args.autopilot is not None, autopilot=args.autopilot,
                          protocol_mode=None if args.mode is None else ("standalone" if args.mode == "manager"
                                                                         else "device"),
                          gcs=args.gcs, pitch_deg=args.pitch, yaw_deg=args.yaw,
                          yaw_earth=None if args.yaw_frame is None else args.yaw_frame == "earth",
-                         sways=sways, config=cfg)
+                         sways=sways, config=cfg, autopilot_wait_s=args.autopilot_wait)
     try:
         sim = Simulation(options)
     except (OSError, ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    # SIGTERM (systemd, kill) and SIGINT (Ctrl-C) end the run at a cycle boundary: the partial summary
+    # is printed, the .tlog closed after a whole frame, the signing timestamp saved
+    previous = {sig: signal.signal(sig, lambda signum, _frame: sim.request_stop(signal.Signals(signum).name))
+                for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
-        summary = sim.run(progress=None if args.json else _status_line)
+        progress = None if args.json else _status_progress()
+        summary = sim.run(progress=progress)
     finally:
         sim.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if args.json:
         print(json.dumps(summary, allow_nan=False, default=str))
     else:
-        sys.stderr.write("\n")
+        if progress is not None:
+            sys.stderr.write("\n")
         print(_readable(summary))
+    sys.stdout.flush()
+    if summary.get("autopilot") and not summary.get("autopilot_heard"):
+        print(f"error: no autopilot heard at {summary['autopilot']} within {args.autopilot_wait:g} s "
+              "(link 'autopilot'); check the connection string and the autopilot's MAVLink port",
+              file=sys.stderr)
+        return 1
+    if summary.get("stopped_by") == "SIGINT":
+        return 130
     return 0

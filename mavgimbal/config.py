@@ -8,7 +8,7 @@ from typing import Any
 import yaml
 
 from mavgimbal import estimator, gimbal_protocol, imu_adis, link, servo_output, stabilizer
-from mavgimbal.schema import ConfigError, Key, Section, defaults, render_default, validate
+from mavgimbal.schema import ConfigError, Key, Section, Validator, defaults, render_default, validate
 
 SCHEMA: Section = {
     "link": link.CONFIG,
@@ -24,6 +24,16 @@ SCHEMA: Section = {
     },
 }
 
+# Each module's cross-field rules (its `validate(section_cfg, full_cfg)`), by section path: what the
+# keys' own ranges cannot say (min < max, a rate the part can run, a key file that loads), checked at
+# load so `config --check`, `sim` and `run` refuse the same files with the same messages.
+VALIDATORS: dict[str, Validator] = {
+    "link": link.validate,
+    "imu": imu_adis.validate,
+    "stabilizer": stabilizer.validate,
+    "motors.servo": servo_output.validate,
+}
+
 HEADER = """\
 # mavgimbal configuration (YAML). Every key is optional; a missing key takes the default shown.
 # Print this file with: mavgimbal config --default
@@ -32,6 +42,11 @@ HEADER = """\
 
 def default_config() -> dict[str, Any]:
     return defaults(SCHEMA)
+
+
+def check(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Validate an already assembled config dict (as `load` does a file); raises ConfigError."""
+    return validate(SCHEMA, cfg, validators=VALIDATORS)
 
 
 def default_text() -> str:
@@ -54,4 +69,4 @@ def load(path: str | Path | None) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError([f"{p}: not valid YAML{where}: {problem}"]) from None
-    return validate(SCHEMA, data)
+    return validate(SCHEMA, data, validators=VALIDATORS)

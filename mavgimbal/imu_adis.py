@@ -869,3 +869,18 @@ CONFIG: dict[str, Key] = {
     "stale_timeout_s": Key(0.02, "ND clear for longer than this (and 3 sample periods) is NOT_RESPONDING",
                            float, min=0.002, max=10.0),
 }
+
+
+def validate(section_cfg: dict[str, Any], full_cfg: dict[str, Any]) -> list[str]:
+    """Cross-field rules of the ``imu`` section (config.load runs them): a sample rate SMPL_PRD can
+    make (ref §4.8) and taps the gyro range allows (ref §4.3, §4.9)."""
+    problems = []
+    try:
+        choose_smpl_prd(section_cfg["sample_rate_hz"])
+    except ValueError as exc:
+        problems.append(f"imu.sample_rate_hz: {exc}")
+    try:
+        check_filter(section_cfg["filter_taps"], section_cfg["gyro_range_dps"])
+    except ValueError as exc:
+        problems.append(f"imu.filter_taps: {exc}")
+    return problems

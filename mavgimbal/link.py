@@ -20,8 +20,9 @@ about the gimbal protocol:
   device that disappears and returns, a TCP peer that went away);
 * MAVLink 2 signing (`Signing`): outgoing frames signed, unsigned or wrongly signed commands and
   setpoints dropped and counted, the timestamp persisted across restarts;
-* an optional `.tlog` (`TlogWriter`) of every frame sent and received, in the format of pymavlink's
-  ``mavlogfile`` and QGroundControl's telemetry logs (8-byte big-endian µs epoch time + raw frame).
+* optional `.tlog` files (`TlogWriter`, one per session in a log directory, rotated by size) of every
+  frame sent and received, in the format of pymavlink's ``mavlogfile`` and QGroundControl's telemetry
+  logs (8-byte big-endian µs epoch time + raw frame).
 
 Everything reads time from the `Clock` given to it, so it runs unchanged in lockstep simulation.
 """
@@ -89,19 +90,53 @@ CONFIG: Section = {
                        "setpoints"),
         "key_file": Key(None, "file with the 32-byte secret key: raw 32 bytes, 64 hex digits, or a "
                         "passphrase (key = SHA-256 of it, as MAVProxy and QGroundControl do)", kind=str,
-                        nullable=True),
+                        nullable=True, exists="file"),
         "timestamp_file": Key(None, "where the signing timestamp is kept across restarts (default: "
                               "the key file + '.timestamp')", kind=str, nullable=True),
         "link_id": Key(0, "signing link id of our outgoing frames", min=0, max=255),
         "require_all": Key(False, "reject every unsigned message, not only commands and setpoints"),
     },
-    "tlog": Key(None, "write all traffic of all links to this .tlog file (null: no log)", kind=str,
-                nullable=True),
+    "tlog_dir": Key(None, "write all traffic of all links to a .tlog per session in this existing "
+                    "directory, named by the start time (null: no log)", kind=str, nullable=True,
+                    exists="dir"),
+    "tlog_max_mb": Key(64.0, "a session's .tlog continues in a new file past this size (MiB)", float,
+                       min=0.01, max=1e6),
 }
 
 
 class LinkError(RuntimeError):
     """A link that cannot be opened or used; the message is one line naming what is missing."""
+
+
+def validate(section_cfg: dict[str, Any], full_cfg: dict[str, Any]) -> list[str]:
+    """Cross-field rules of the ``link`` section (config.load runs them): connection strings that
+    parse, signing with a usable key and a timestamp file that can be written."""
+    problems = []
+    for name in ("autopilot", "gcs"):
+        conn = section_cfg[name]
+        if conn is None:
+            continue
+        problem = connection_problem(conn)
+        if problem:
+            problems.append(f"link.{name}: {problem} (allowed: udpin:/udpout:/udpbcast:/tcp:/tcpin:HOST:PORT, "
+                            "mcast:[GROUP:]PORT or a serial device)")
+    sig = section_cfg["signing"]
+    if sig["enabled"]:
+        if not sig["key_file"]:
+            problems.append("link.signing.key_file: signing is enabled but no key file is given (allowed: the "
+                            "path of an existing file)")
+        else:
+            try:
+                load_signing_key(sig["key_file"])
+            except LinkError as exc:
+                problems.append(f"link.signing.key_file: {exc} (allowed: 32 raw bytes, 64 hex digits or a "
+                                "passphrase)")
+            ts_file = sig["timestamp_file"] or sig["key_file"] + ".timestamp"
+            folder = os.path.dirname(os.path.abspath(ts_file))
+            if not os.path.isdir(folder) or not os.access(folder, os.W_OK | os.X_OK):
+                problems.append(f"link.signing.timestamp_file: {ts_file}: its folder {folder} is missing or not "
+                                "writable (allowed: a file in an existing, writable directory)")
+    return problems
 
 
 # ---------------------------------------------------------------- transports
@@ -176,9 +211,11 @@ class UdpTransport:
     MAX_PEERS = 8
     datagram = True  # whole frames per datagram: the parser never waits for a frame's rest
 
-    def __init__(self, host: str, port: int, listen: bool, description: str) -> None:
+    def __init__(self, host: str, port: int, listen: bool, description: str, broadcast: bool = False) -> None:
         self.description = description
         self._host, self._port, self._listen = host, port, listen
+        # pymavlink's ``udpbcast:``: send to the broadcast address until a MAVLink peer answers, then to it
+        self._broadcast = broadcast
         self._peers: dict[tuple[str, int], float] = {}
         self._dest = (host, port)
         self._sock = self._open()
@@ -188,6 +225,8 @@ class UdpTransport:
         sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            if self._broadcast:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
             if self._listen:  # no SO_REUSEADDR: two listeners on one UDP port would split the traffic
                 sock.bind((self._host, self._port))
             sock.setblocking(False)
@@ -213,6 +252,9 @@ class UdpTransport:
                 continue
             if self._listen and data[:1] in (b"\xfd", b"\xfe"):  # answer MAVLink senders, not junk
                 self._peers[addr[:2]] = time.monotonic()
+            elif self._broadcast and data[:1] in (b"\xfd", b"\xfe"):
+                self._dest = addr[:2]
+                self._broadcast = False
             chunks.append(data)
             total += len(data)
         if not chunks:
@@ -246,6 +288,64 @@ class UdpTransport:
         with contextlib.suppress(OSError):
             self._sock.close()
         self._sock = self._open()
+
+
+class McastTransport:
+    """UDP multicast, as pymavlink's ``mcast:[GROUP:]PORT`` (default group 239.255.145.50, port 14550):
+    joins the group to receive, sends to it from a second socket, and drops its own datagrams (those from
+    the sending socket's port)."""
+
+    datagram = True
+    DEFAULT_GROUP = "239.255.145.50"
+
+    def __init__(self, group: str, port: int, description: str) -> None:
+        self.description = description
+        self._group, self._port = group, port
+        self._rx, self._tx = self._open()
+
+    def _open(self) -> tuple[socket.socket, socket.socket]:
+        rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            rx.bind((self._group, self._port))
+            mreq = struct.pack("4sl", socket.inet_aton(self._group), socket.INADDR_ANY)
+            rx.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+            rx.setblocking(False)
+            tx.setblocking(False)
+            tx.connect((self._group, self._port))
+        except OSError:
+            rx.close()
+            tx.close()
+            raise
+        return rx, tx
+
+    def read(self) -> bytes:
+        chunks: list[bytes] = []
+        total = 0
+        own_port = self._tx.getsockname()[1]
+        while total < _MAX_READ_BYTES:
+            try:
+                data, addr = self._rx.recvfrom(65535)
+            except BlockingIOError:
+                break
+            if addr[1] == own_port:
+                continue
+            chunks.append(data)
+            total += len(data)
+        return b"".join(chunks)
+
+    def write(self, data: bytes) -> None:
+        with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
+            self._tx.send(data)
+
+    def close(self) -> None:
+        self._rx.close()
+        self._tx.close()
+
+    def reopen(self) -> None:
+        self.close()
+        self._rx, self._tx = self._open()
 
 
 class TcpTransport:
@@ -449,47 +549,80 @@ def _host_port(rest: str, what: str) -> tuple[str, int]:
     return host, port
 
 
+_NETWORK_SCHEMES = ("udpin", "udp", "udpout", "udpbcast", "tcp", "tcpout", "tcpin", "mcast")
+
+
+def _parse_network(conn: str) -> tuple[str, str, int] | None:
+    """(scheme, host, port) of a network connection string, None for a serial device; LinkError when
+    the string names a network scheme but not a usable address."""
+    scheme, sep, rest = conn.partition(":")
+    scheme = scheme.lower()
+    if not sep or scheme not in _NETWORK_SCHEMES:
+        return None
+    if scheme == "mcast":
+        if not rest:
+            return scheme, McastTransport.DEFAULT_GROUP, 14550
+        if rest.isdigit():
+            _, port = _host_port(f"{McastTransport.DEFAULT_GROUP}:{rest}", conn)
+            return scheme, McastTransport.DEFAULT_GROUP, port
+    host, port = _host_port(rest, conn)
+    return scheme, host, port
+
+
+def connection_problem(connection: str) -> str | None:
+    """Why a connection string cannot be used, judged without opening it (None: it parses)."""
+    conn = connection.strip()
+    if not conn:
+        return "empty connection string"
+    try:
+        _parse_network(conn)
+    except LinkError as exc:
+        return str(exc)
+    return None
+
+
 def open_transport(connection: str, baud: int = 115200) -> Transport:
     """Open a byte transport from a pymavlink-style connection string.
 
     ``udpin:HOST:PORT`` (also ``udp:``) listens, ``udpout:HOST:PORT`` sends to a listener,
-    ``tcp:HOST:PORT`` connects, ``tcpin:HOST:PORT`` listens for one client, anything else is a serial
-    device, optionally with the baud rate: ``/dev/ttyACM0,921600`` or ``/dev/ttyACM0:921600``
-    (``serial:`` prefix allowed). Raises `LinkError` with a one-line reason.
+    ``udpbcast:BCAST:PORT`` broadcasts until a peer answers, ``tcp:HOST:PORT`` (also ``tcpout:``)
+    connects, ``tcpin:HOST:PORT`` listens for one client, ``mcast:[GROUP:]PORT`` joins a multicast group
+    (pymavlink's default 239.255.145.50:14550); anything else is a serial device, optionally with the
+    baud rate: ``/dev/ttyACM0,921600`` or ``/dev/ttyACM0:921600`` (``serial:`` prefix allowed). Raises
+    `LinkError` with a one-line reason.
     """
     conn = connection.strip()
     if not conn:
         raise LinkError("empty connection string (expected e.g. udpin:127.0.0.1:14540 or /dev/ttyUSB0)")
-    scheme, sep, rest = conn.partition(":")
-    scheme = scheme.lower()
     try:
-        if sep and scheme in ("udpin", "udp"):
-            host, port = _host_port(rest, conn)
-            return UdpTransport(host, port, listen=True, description=f"udpin {host}:{port}")
-        if sep and scheme == "udpout":
-            host, port = _host_port(rest, conn)
-            return UdpTransport(host, port, listen=False, description=f"udpout {host}:{port}")
-        if sep and scheme == "tcp":
-            host, port = _host_port(rest, conn)
-            return TcpTransport(host, port, description=f"tcp {host}:{port}")
-        if sep and scheme == "tcpin":
-            host, port = _host_port(rest, conn)
-            return TcpServerTransport(host, port, description=f"tcpin {host}:{port}")
+        parsed = _parse_network(conn)
+        if parsed is not None:
+            scheme, host, port = parsed
+            if scheme in ("udpin", "udp"):
+                return UdpTransport(host, port, listen=True, description=f"udpin {host}:{port}")
+            if scheme == "udpout":
+                return UdpTransport(host, port, listen=False, description=f"udpout {host}:{port}")
+            if scheme == "udpbcast":
+                return UdpTransport(host, port, listen=False, broadcast=True,
+                                    description=f"udpbcast {host}:{port}")
+            if scheme in ("tcp", "tcpout"):
+                return TcpTransport(host, port, description=f"tcp {host}:{port}")
+            if scheme == "tcpin":
+                return TcpServerTransport(host, port, description=f"tcpin {host}:{port}")
+            return McastTransport(host, port, description=f"mcast {host}:{port}")
     except LinkError:
         raise
     except OSError as exc:
         raise LinkError(f"{conn}: {exc.strerror or exc}") from exc
-    if sep and scheme in ("udpbcast", "mcast", "tcpout"):
-        raise LinkError(f"{conn}: connection type {scheme!r} is not supported (use udpin, udpout, tcp, "
-                        "tcpin or a serial device)")
-    device = rest if scheme == "serial" and sep else conn
+    scheme, sep, rest = conn.partition(":")
+    device = rest if scheme.lower() == "serial" and sep else conn
     dev_baud = baud
     m = re.match(r"^(?P<dev>.+?)[,:](?P<baud>\d+)$", device)
     if m and not os.path.exists(device):
         device, dev_baud = m.group("dev"), int(m.group("baud"))
     if not os.path.exists(device):
         raise LinkError(f"serial device {device} not found (connection {conn!r}; expected a serial "
-                        "device or udpin:/udpout:/tcp:HOST:PORT)")
+                        "device or udpin:/udpout:/udpbcast:/tcp:/tcpin:HOST:PORT, mcast:[GROUP:]PORT)")
     try:
         return SerialTransport(device, dev_baud, description=f"serial {device} at {dev_baud} baud")
     except ImportError as exc:
@@ -615,24 +748,81 @@ class Signing:
 
 
 class TlogWriter:
-    """A .tlog: each frame preceded by its time as 8-byte big-endian µs since the Unix epoch."""
+    """Per-session .tlog files in a log directory: each frame preceded by its time as 8-byte big-endian
+    µs since the Unix epoch (pymavlink's ``mavlogfile``; QGroundControl, MAVExplorer and mavlogdump read
+    it). A session's file is named by its start time, as QGroundControl and MAVProxy do
+    (``2026-12-16_14-03-07.tlog``); past `max_bytes` the log continues in a new file named by the time
+    of the switch. Each frame is written whole in one call, so a log closed at any frame boundary reads
+    to its last frame. A message sent on several links is logged once (the first link's frame)."""
 
-    def __init__(self, path: str, clock: Clock) -> None:
-        try:
-            self._f = open(path, "ab")  # noqa: SIM115 - closed in close()
-        except OSError as exc:
-            raise LinkError(f"tlog {path}: {exc.strerror or exc}") from exc
-        self.path = path
+    def __init__(self, directory: str, clock: Clock, max_bytes: int = 64 << 20) -> None:
+        self.directory = directory
+        self.max_bytes = max_bytes
         self._clock = clock
         self._epoch0 = time.time() - clock.now_s()  # wall time at clock zero: stamps follow the clock
         self._pack = struct.Struct(">Q").pack
         self._last_flush = clock.now_s()
+        self._last_sent: tuple[Any, Any, float] | None = None
         self.frames = 0
+        self.files: list[str] = []
+        self._size = 0
+        self._f = self._open_next()
+
+    @classmethod
+    def from_config(cls, link_cfg: dict[str, Any], clock: Clock) -> TlogWriter | None:
+        """The writer the ``link`` section asks for (``tlog_dir``, ``tlog_max_mb``), or None."""
+        directory = link_cfg.get("tlog_dir")
+        if not directory:
+            return None
+        return cls(directory, clock, int(float(link_cfg.get("tlog_max_mb", 64)) * (1 << 20)))
+
+    @property
+    def path(self) -> str:
+        """The file being written."""
+        return self.files[-1]
+
+    def _open_next(self) -> Any:
+        stamp = time.strftime("%Y-%m-%d_%H-%M-%S", time.localtime(self._epoch0 + self._clock.now_s()))
+        base = os.path.join(self.directory, stamp)
+        path, n = base + ".tlog", 1
+        while os.path.exists(path) or path in self.files:
+            path, n = f"{base}_{n}.tlog", n + 1
+        try:
+            f = open(path, "xb")  # noqa: SIM115 - closed in close() or at rotation
+        except OSError as exc:
+            raise LinkError(f"tlog {path} (link.tlog_dir): {exc.strerror or exc}") from exc
+        self.files.append(path)
+        self._size = 0
+        return f
 
     def write(self, frame: bytes | bytearray) -> None:
-        self._f.write(self._pack(int((self._epoch0 + self._clock.now_s()) * 1e6)))
-        self._f.write(frame)
+        record = self._pack(int((self._epoch0 + self._clock.now_s()) * 1e6)) + frame
+        if self._size + len(record) > self.max_bytes and self._size:
+            self._rotate()
+        self._f.write(record)
+        self._size += len(record)
         self.frames += 1
+
+    def write_sent(self, msg: Any, frame: bytes | bytearray, link: Any) -> None:
+        """An outgoing frame. The same message object routed to several links in one pass is logged
+        once; the same object sent again on the same link (a resend) is logged again."""
+        now = self._clock.now_s()
+        last = self._last_sent
+        if last is not None and last[0] is msg and last[1] is not link and now - last[2] < 0.005:
+            return
+        self._last_sent = (msg, link, now)
+        self.write(frame)
+
+    def _rotate(self) -> None:
+        try:
+            nxt = self._open_next()
+        except LinkError as exc:
+            log.warning("%s; logging continues in %s", exc, self.path)
+            self._size = 0
+            return
+        with contextlib.suppress(OSError):
+            self._f.close()
+        self._f = nxt
 
     def tick(self) -> None:
         now = self._clock.now_s()
@@ -1079,7 +1269,7 @@ class Link:
         c["sent"] += 1
         c["bytes_sent"] += len(frame)
         if self.tlog is not None:
-            self.tlog.write(frame)
+            self.tlog.write_sent(msg, frame, self)
         return True
 
     # ------------------------------------------------------------ periodic duties
@@ -1206,7 +1396,7 @@ def make_links(cfg: dict[str, Any], clock: Clock,
     identity, signing state and .tlog."""
     identity = Identity(int(cfg.get("system_id", 0)), int(cfg.get("component_id", MAV_COMP_ID_GIMBAL)))
     signing = Signing.from_config(cfg.get("signing") or {})
-    tlog = TlogWriter(cfg["tlog"], clock) if cfg.get("tlog") else None
+    tlog = TlogWriter.from_config(cfg, clock)
     links: dict[str, Link] = {}
     baud = int(cfg.get("baud", 115200))
     for name in ("autopilot", "gcs"):

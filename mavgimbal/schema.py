@@ -7,10 +7,15 @@ without reading code; `render_default` prints the documented default from the sa
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Union
 
 Section = dict[str, Union["Key", "Section"]]
+# A module's cross-field rules: (its validated section, the whole validated config) -> problems, each a
+# line ``full.key.path: problem (allowed: ...)``; run only when every key of the section is valid.
+Validator = Callable[[dict[str, Any], dict[str, Any]], list[str]]
 
 
 @dataclass(frozen=True)
@@ -24,7 +29,10 @@ class Key:
     max: float | None = None
     choices: tuple[Any, ...] | None = None
     nullable: bool = False  # null (YAML ~) allowed
-
+    item_kind: type | None = None  # lists: the type of every element (float: a finite number)
+    length: int | None = None  # lists: the number of elements
+    exists: str | None = None  # strings: "file" (an existing, readable file) or "dir" (an existing, writable
+    # directory) when not null
     def value_kind(self) -> type:
         return self.kind if self.kind is not None else type(self.default)
 
@@ -36,6 +44,12 @@ class Key:
             lo = "-inf" if self.min is None else _num(self.min)
             hi = "inf" if self.max is None else _num(self.max)
             text = f"{kind.__name__} {lo} .. {hi}"
+        elif kind is list and self.item_kind is not None:
+            item = {float: "numbers", int: "integers", str: "strings", bool: "true/false"}.get(
+                self.item_kind, self.item_kind.__name__)
+            text = f"a list of {'' if self.length is None else f'{self.length} '}{item}"
+        elif kind is str and self.exists is not None:
+            text = {"file": "the path of an existing file", "dir": "an existing, writable directory"}[self.exists]
         else:
             text = {float: "a number", int: "an integer", bool: "true or false", str: "a string",
                     list: "a list"}.get(kind, kind.__name__)
@@ -89,8 +103,22 @@ def _check_value(path: str, key: Key, value: Any) -> tuple[Any, str | None]:
     elif kind is list:
         if not isinstance(value, list):
             return None, f"{path}: expected a list, got {value!r} (allowed: {key.allowed()})"
+        if key.length is not None and len(value) != key.length:
+            return None, f"{path}: expected {key.length} elements, got {len(value)} (allowed: {key.allowed()})"
+        if key.item_kind is not None:
+            items = []
+            for i, item in enumerate(value):
+                checked, problem = _check_value(f"{path}[{i}]", Key(None, "", key.item_kind), item)
+                if problem:
+                    return None, problem.split(" (allowed:")[0] + f" (allowed: {key.allowed()})"
+                items.append(checked)
+            value = items
     if key.choices is not None and value not in key.choices:
         return None, f"{path}: {value!r} is not one of the choices (allowed: {key.allowed()})"
+    if kind is str and key.exists is not None:
+        problem = _path_problem(value, key.exists)
+        if problem:
+            return None, f"{path}: {problem} (allowed: {key.allowed()})"
     if kind in (int, float):
         if key.min is not None and value < key.min:
             return None, f"{path}: {value} is below the minimum (allowed: {key.allowed()})"
@@ -99,10 +127,34 @@ def _check_value(path: str, key: Key, value: Any) -> tuple[Any, str | None]:
     return value, None
 
 
-def validate(schema: Section, data: Any, path: str = "") -> dict[str, Any]:
-    """Merge `data` over the defaults of `schema`; raise ConfigError listing every problem."""
+def _path_problem(value: str, kind: str) -> str | None:
+    if kind == "file":
+        if not os.path.isfile(value):
+            return f"{value}: no such file"
+        if not os.access(value, os.R_OK):
+            return f"{value}: not readable"
+    elif kind == "dir":
+        if not os.path.isdir(value):
+            return f"{value}: no such directory"
+        if not os.access(value, os.W_OK | os.X_OK):
+            return f"{value}: not writable"
+    return None
+
+
+def validate(schema: Section, data: Any, path: str = "",
+             validators: dict[str, Validator] | None = None) -> dict[str, Any]:
+    """Merge `data` over the defaults of `schema`, then run the sections' cross-field `validators` (by
+    dotted section path) on the sections whose keys are all valid; raise ConfigError listing every
+    problem."""
     problems: list[str] = []
     result = _validate(schema, data, path, problems)
+    for section, check in (validators or {}).items():
+        if any(p.startswith(section + ".") or p.startswith(section + ":") for p in problems):
+            continue
+        section_cfg: Any = result
+        for part in section.split("."):
+            section_cfg = section_cfg[part]
+        problems.extend(check(section_cfg, result))
     if problems:
         raise ConfigError(problems)
     return result

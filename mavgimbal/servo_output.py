@@ -153,6 +153,19 @@ class ServoParams:
                    float(cfg["refresh_s"]), math.radians(cfg["neutral_rate_dps"]), axes["pitch"], axes["yaw"])
 
 
+def validate(section_cfg: dict[str, Any], full_cfg: dict[str, Any]) -> list[str]:
+    """Cross-field rules of ``motors.servo`` (config.load runs them) when a servo backend is chosen:
+    the checks of `ServoParams.from_config`, so a file is refused at load, not when the hardware starts."""
+    backend = full_cfg["motors"]["backend"]
+    if backend not in (ARDUPILOT, PX4):
+        return []
+    try:
+        ServoParams.from_config(section_cfg, backend)
+    except ConfigError as exc:
+        return list(exc.problems)
+    return []
+
+
 def set_servo_message(target_system: int, target_component: int, channel: int, pwm_us: int) -> Any:
     """COMMAND_LONG MAV_CMD_DO_SET_SERVO (ArduPilot)."""
     return mavlink.MAVLink_command_long_message(target_system, target_component, mavlink.MAV_CMD_DO_SET_SERVO, 0,

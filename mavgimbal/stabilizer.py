@@ -94,9 +94,29 @@ CONFIG: Section = {
                            float, min=0.01, max=20.0),
     "imu_lever_arm_m": Key([0.04, 0.0, 0.07], "IMU position from the carrier's rotation centre, carrier FRD "
                            "axes (m): its acceleration is removed from the accelerometer while the autopilot's "
-                           "rates are fresh", list),
+                           "rates are fresh", list, item_kind=float, length=3),
     **setpoints.CONFIG,
 }
+
+
+def validate(section_cfg: dict[str, Any], full_cfg: dict[str, Any]) -> list[str]:
+    """Cross-field rules of the ``stabilizer`` section (config.load runs them): the limits' min < max,
+    and the neutral position inside the limits."""
+    try:
+        setpoints.ShaperParams.from_config({k: section_cfg[k] for k in setpoints.CONFIG}, "stabilizer")
+    except ConfigError as exc:
+        return list(exc.problems)
+    problems = []
+    lo, hi = section_cfg["pitch_min_deg"], section_cfg["pitch_max_deg"]
+    if not lo <= section_cfg["neutral_pitch_deg"] <= hi:
+        problems.append(f"stabilizer.neutral_pitch_deg: {section_cfg['neutral_pitch_deg']:g} is outside the pitch "
+                        f"limits (allowed: {lo:g} .. {hi:g})")
+    if not section_cfg["yaw_continuous"]:
+        lo, hi = section_cfg["yaw_min_deg"], section_cfg["yaw_max_deg"]
+        if not lo <= section_cfg["neutral_yaw_deg"] <= hi:
+            problems.append(f"stabilizer.neutral_yaw_deg: {section_cfg['neutral_yaw_deg']:g} is outside the yaw "
+                            f"limits (allowed: {lo:g} .. {hi:g})")
+    return problems
 
 
 @dataclass(frozen=True)

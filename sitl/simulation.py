@@ -20,7 +20,6 @@ import contextlib
 import io
 import math
 import socket
-import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -80,17 +79,20 @@ class SimOptions:
     settle_s: float | None = None  # LOS statistics start after start-up: 2 s, or a quarter of a short run
     autopilot: str | None = None  # a real autopilot's connection string: no simulated autopilot, real time
     protocol_mode: str | None = None  # a ProtocolMode value ("standalone", "device"): overrides protocol.mode
+    autopilot_wait_s: float = 10.0  # behind a real autopilot: stop when nothing was heard from it this long
 
 
 class _Stats:
-    """Running RMS and maximum of |x|."""
+    """Running RMS and maximum of |x|, and the standard deviation about the running mean (Welford)."""
 
-    __slots__ = ("n", "sum_sq", "max_abs")
+    __slots__ = ("n", "sum_sq", "max_abs", "mean", "m2")
 
     def __init__(self) -> None:
         self.n = 0
         self.sum_sq = 0.0
         self.max_abs = 0.0
+        self.mean = 0.0
+        self.m2 = 0.0
 
     def add(self, x: float) -> None:
         self.n += 1
@@ -98,9 +100,48 @@ class _Stats:
         ax = abs(x)
         if ax > self.max_abs:
             self.max_abs = ax
+        delta = x - self.mean
+        self.mean += delta / self.n
+        self.m2 += delta * (x - self.mean)
 
     def rms(self) -> float:
         return math.sqrt(self.sum_sq / self.n) if self.n else 0.0
+
+    def std(self) -> float:
+        """RMS about the mean: motion, without a constant offset such as a static tilt."""
+        return math.sqrt(self.m2 / self.n) if self.n else 0.0
+
+
+class PeriodHistogram:
+    """Loop periods in 1 µs bins up to 50 ms (and the largest seen): fixed memory however long the run,
+    quantiles to 1 µs."""
+
+    BIN_S = 1e-6
+    BINS = 50_000
+
+    def __init__(self) -> None:
+        self.counts = [0] * self.BINS
+        self.n = 0
+        self.max_s = 0.0
+
+    def add(self, period_s: float) -> None:
+        i = int(period_s * 1e6)
+        self.counts[i if 0 <= i < self.BINS else (0 if i < 0 else self.BINS - 1)] += 1
+        self.n += 1
+        if period_s > self.max_s:
+            self.max_s = period_s
+
+    def quantile_s(self, q: float) -> float:
+        """The q-quantile (0..1), as the centre of its bin (the maximum if it lies in the overflow bin)."""
+        if self.n == 0:
+            return 0.0
+        rank = min(self.n - 1, int(q * self.n))
+        seen = 0
+        for i, c in enumerate(self.counts):
+            seen += c
+            if seen > rank:
+                return self.max_s if i == self.BINS - 1 else (i + 0.5) * self.BIN_S
+        return self.max_s
 
 
 class Simulation:
@@ -167,7 +208,7 @@ class Simulation:
         from mavgimbal.link import Signing, TlogWriter
 
         signing = Signing.from_config(link_cfg.get("signing") or {})
-        tlog = TlogWriter(link_cfg["tlog"], clock) if link_cfg.get("tlog") else None
+        tlog = TlogWriter.from_config(link_cfg, clock)
         for link in links.values():
             link.signing, link.tlog = signing, tlog
         if tlog is not None:
@@ -198,7 +239,10 @@ class Simulation:
         self._settle_s = options.settle_s
         self._target_pitch_rad = math.radians(self.target_pitch_deg)
         self._target_yaw_rad = math.radians(self.target_yaw_deg)
-        self.periods_s: list[float] = []
+        # called after each real-time cycle with the clock's time (the service watchdog, soak probes)
+        self.on_cycle: Callable[[float], None] | None = None
+        self.periods = PeriodHistogram()  # real time: the control loop's period, bounded memory
+        self._stop_reason: str | None = None
         # lockstep: the carrier starts moving when the loop starts, after the IMU's start-up time
         self._motion_t0_s = clock.now_s() if isinstance(clock, SimClock) else 0.0
         self.last_camera_rad = (0.0, 0.0)
@@ -219,8 +263,10 @@ class Simulation:
         self.carrier_stats = {"roll": self._carrier_roll, "pitch": self._carrier_pitch, "yaw": self._carrier_yaw}
 
     def _follow_protocol_target(self, now_s: float) -> None:
-        """Behind a real autopilot the camera's target is what the protocol holds, not an option; the
-        line-of-sight statistics restart `settle_s` after each change of target."""
+        """Without the simulation's own ground station (no --pitch/--yaw), the camera's target is what the
+        protocol holds: set by an outside ground station (`mavgimbal point`) or, behind a real
+        autopilot, by its gimbal manager. The line-of-sight statistics restart `settle_s` after each
+        change of target, so they score the target the gimbal was actually commanded."""
         sp = self.app.protocol.setpoint
         before = (self.target_pitch_deg, self.target_yaw_deg, self.target_yaw_earth)
         if sp.mode is SetpointMode.NEUTRAL:
@@ -257,10 +303,10 @@ class Simulation:
         self.sensor.set_truth(plant_truth.imu_rate_rad_s, plant_truth.imu_specific_force_m_s2)
         if self.autopilot is not None:
             self.autopilot.step(now_s, truth)
-        elif self.ground_station is None:
-            self._follow_protocol_target(now_s)
         if self.ground_station is not None:
             self.ground_station.step(now_s)
+        else:
+            self._follow_protocol_target(now_s)
         self.app.step()
         r = plant_truth.r_earth_camera
         sp = -r[2][0]
@@ -288,8 +334,19 @@ class Simulation:
 
     # ------------------------------------------------------------------ runs
 
+    @property
+    def autopilot_heard(self) -> bool:
+        """A valid frame has arrived on the autopilot link."""
+        return self.app.links["autopilot"].counters["received"] > 0
+
+    def request_stop(self, reason: str) -> None:
+        """Stop the run at the end of the current cycle (safe from a signal handler: only sets a flag)."""
+        if self._stop_reason is None:
+            self._stop_reason = reason
+
     def run(self, progress: Callable[[Simulation, float], None] | None = None,
             progress_period_s: float = 0.5) -> dict[str, Any]:
+        """Run for `duration_s` or until `request_stop`; the summary covers what was run either way."""
         wall0 = time.perf_counter()
         next_progress = wall0 + progress_period_s
         duration = self.options.duration_s
@@ -299,16 +356,20 @@ class Simulation:
             # The IMU's start-up (reset wait, self-test) has already taken simulated time: the loop
             # starts from there (the carrier's motion is timed from the loop's start, see step()).
             t0 = clock.now_s()
+            done = 0
             for k in range(1, steps + 1):
+                if self._stop_reason is not None:
+                    break
                 t = t0 + k * SAMPLE_PERIOD_S
                 clock.advance_to(t)
                 self.step(t, SAMPLE_PERIOD_S)
+                done = k
                 if progress is not None and (k & 0xFF) == 0:
                     wall = time.perf_counter()
                     if wall >= next_progress:
                         next_progress = wall + progress_period_s
                         progress(self, t)
-            sim_s = steps * SAMPLE_PERIOD_S
+            sim_s = done * SAMPLE_PERIOD_S
         else:
             clock = self.clock
             start = clock.now_s()
@@ -316,15 +377,26 @@ class Simulation:
                 self.motion.epoch_s = start
             last = start
             next_t = start
-            while True:
+            periods = self.periods
+            first = True
+            wait_autopilot_s = self.options.autopilot_wait_s if self.options.autopilot is not None else None
+            while self._stop_reason is None:
                 next_t += SAMPLE_PERIOD_S
                 clock.sleep_until(next_t)
                 now = clock.now_s()
                 if now - next_t > 10 * SAMPLE_PERIOD_S:
                     next_t = now  # fell far behind (machine busy): resynchronise rather than burst
-                self.periods_s.append(now - last)
+                if not first:  # the first period includes the set-up before the loop
+                    periods.add(now - last)
+                first = False
                 self.step(now - start, now - last)
                 last = now
+                if self.on_cycle is not None:
+                    self.on_cycle(now)
+                if wait_autopilot_s is not None and now - start >= wait_autopilot_s:
+                    wait_autopilot_s = None
+                    if not self.autopilot_heard:
+                        self.request_stop("no autopilot")
                 if progress is not None and time.perf_counter() >= next_progress:
                     next_progress = time.perf_counter() + progress_period_s
                     progress(self, now - start)
@@ -348,26 +420,31 @@ class Simulation:
             "simulated_s": round(sim_s, 6),
             "wall_s": round(wall_s, 6),
             "speedup": round(sim_s / wall_s, 3) if wall_s > 0 else None,
+            "stopped_by": self._stop_reason,  # None: ran the full duration
+            "autopilot_heard": self.autopilot_heard,
             "command": {"pitch_deg": self.target_pitch_deg, "yaw_deg": self.target_yaw_deg,
-                        "yaw_frame": "earth" if self.target_yaw_earth else "vehicle"},
+                        "yaw_frame": "earth" if self.target_yaw_earth else "vehicle",
+                        "source": "options" if self.ground_station is not None else "protocol"},
             "metrics_from_s": round(self._settle_s, 3),
             "los_error_deg": {
                 "pitch": {"rms": deg(self.los_pitch.rms()), "max": deg(self.los_pitch.max_abs)},
                 "heading": {"rms": deg(self.los_heading.rms()), "max": deg(self.los_heading.max_abs)},
             },
-            "carrier_motion_rms_deg": {axis: deg(s.rms()) for axis, s in self.carrier_stats.items()},
+            # about the carrier's mean attitude: a static tilt is not motion the gimbal isolates
+            "carrier_motion_rms_deg": {axis: deg(s.std()) for axis, s in self.carrier_stats.items()},
             "final": {"camera_pitch_deg": self.last_camera_deg[0], "camera_yaw_deg": self.last_camera_deg[1],
                       "joint_pitch_deg": deg(joints[0]), "joint_yaw_deg": deg(joints[1])},
             "cycles": self.app.cycles,
             "imu_faults": dict(self.app.imu_faults),
+            "imu_retries": self.app.imu_retries,
             "links": {name: link.stats() for name, link in self.app.links.items()},
         }
-        if self.periods_s:
-            periods_ms = sorted(p * 1000.0 for p in self.periods_s[1:]) or [0.0]
+        if self.options.realtime:
+            hist = self.periods
             out["loop_period_ms"] = {
                 "nominal": SAMPLE_PERIOD_S * 1000.0,
-                "median": statistics.median(periods_ms),
-                "p99": periods_ms[min(len(periods_ms) - 1, int(0.99 * len(periods_ms)))],
+                "median": hist.quantile_s(0.5) * 1000.0,
+                "p99": hist.quantile_s(0.99) * 1000.0,
             }
         return out
 

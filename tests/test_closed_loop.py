@@ -82,15 +82,48 @@ def test_default_command_is_the_simulation_with_a_readable_summary() -> None:
     assert result.returncode == 0, result.stderr
     assert "line-of-sight error" in result.stdout
     assert "scenario sway" in result.stdout
-    assert "t    2.00 s | camera pitch" in result.stderr  # the live status line, last update
+    # stderr is a pipe here, not a terminal: no live status line, no carriage returns in a log
+    assert "\r" not in result.stderr and "camera pitch" not in result.stderr
+
+
+def test_status_line_only_on_a_terminal() -> None:
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO, cli_env
+
+    master, slave = pty.openpty()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "mavgimbal", "--duration", "2"], stdout=subprocess.PIPE,
+                              stderr=slave, text=True, timeout=120, env=cli_env(), cwd=REPO)
+        os.close(slave)
+        slave = -1
+        chunks = []
+        while True:
+            try:
+                data = os.read(master, 65536)
+            except OSError:  # EIO: the terminal's other end is closed and drained
+                break
+            if not data:
+                break
+            chunks.append(data)
+    finally:
+        if slave >= 0:
+            os.close(slave)
+        os.close(master)
+    assert proc.returncode == 0
+    err = b"".join(chunks).decode()
+    assert "\rt    2.00 s | camera pitch" in err  # the live status line, last update
 
 
 @pytest.mark.parametrize("args, message", [
     (["sim", "--sway", "pitch:5"], "expected AXIS:DEG:HZ"),
     (["sim", "--sway", "heave:5:1"], "expected AXIS:DEG:HZ with AXIS roll, pitch or yaw"),
     (["sim", "--sway", "pitch:5:-1"], "HZ must be within"),
-    (["sim", "--duration", "-3"], "--duration must be within"),
-    (["sim", "--pitch", "nan"], "--pitch must be a finite number"),
+    (["sim", "--duration", "-3"], "--duration -3: must be within"),
+    (["sim", "--pitch", "nan"], "--pitch nan: must be within"),
 ])
 def test_bad_sim_options(args: list[str], message: str) -> None:
     result = run_cli(*args)

@@ -50,7 +50,7 @@ def test_hardware_app_drives_servos_through_the_autopilot() -> None:
     assert all(800 <= m.param2 <= 2200 for m in servo)
     # the loop follows the part's sample clock: most samples are read (how many depends on the machine's
     # load, so the bound is loose), early reads are repeated, and none of that is reported as a failure
-    fresh = app.cycles - sum(app.imu_faults.values())
+    fresh = app.cycles - app.imu_retries - sum(app.imu_faults.values())
     assert fresh > 0.5 * 819.2 * duration_s
     assert set(app.imu_faults) <= {"no_new_data"}
     assert not app.imu_failure

@@ -490,10 +490,11 @@ def test_signing_timestamp_survives_restart(tmp_path):
 
 
 def test_tlog_readable_by_pymavlink(tmp_path):
-    path = str(tmp_path / "flight.tlog")
     clock = SimClock(0.0)
     a, b = memory_pipe()
-    tlog = TlogWriter(path, clock)
+    tlog = TlogWriter(str(tmp_path), clock)
+    path = tlog.path
+    assert os.path.dirname(path) == str(tmp_path) and path.endswith(".tlog")
     link = Link(a, clock, source_system=1, tlog=tlog)
     side = GimbalSide({"autopilot": link}, GimbalProtocol(own_system=1), clock)
     gcs = Peer(255, 190)
@@ -560,16 +561,39 @@ def test_sim_writes_a_tlog_of_all_links_when_configured(tmp_path):
     from sitl.simulation import SimOptions, Simulation
 
     cfg = config.default_config()
-    path = tmp_path / "sim.tlog"
-    cfg["link"]["tlog"] = str(path)
+    cfg["link"]["tlog_dir"] = str(tmp_path)
     sim = Simulation(SimOptions(duration_s=1.5, pitch_deg=-10.0, config=cfg))
     try:
         sim.run()
     finally:
         sim.close()
+    (path,) = tmp_path.glob("*.tlog")  # one file for the session, named by its start time
     mlog = mavutil.mavlink_connection(str(path))
     kinds = set()
+    statuses = []
     while (msg := mlog.recv_match()) is not None:
         kinds.add((msg.get_type(), msg.get_srcComponent()))
+        if msg.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            statuses.append(msg.time_boot_ms)
     assert {("AUTOPILOT_STATE_FOR_GIMBAL_DEVICE", 1), ("GIMBAL_DEVICE_ATTITUDE_STATUS", 154),
             ("COMMAND_LONG", 190), ("COMMAND_ACK", 154), ("HEARTBEAT", 154)} <= kinds
+    # the status broadcast to both links (autopilot, simulated ground station) is logged once per send
+    assert len(statuses) == len(set(statuses))
+
+
+def test_tlog_rotates_by_size_and_each_file_reads_whole(tmp_path):
+    clock = SimClock(0.0)
+    tlog = TlogWriter(str(tmp_path), clock, max_bytes=4000)
+    ap = Peer(1, 1)
+    for _ in range(300):
+        clock.advance_by(0.01)
+        tlog.write(autopilot_hb(ap))
+    tlog.close()
+    assert len(tlog.files) >= 3 and len(set(tlog.files)) == len(tlog.files)
+    total = 0
+    for path in tlog.files:
+        assert os.path.getsize(path) <= 4000
+        mlog = mavutil.mavlink_connection(path)
+        while mlog.recv_match() is not None:
+            total += 1
+    assert total == tlog.frames

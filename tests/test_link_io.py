@@ -47,7 +47,8 @@ def poll_until(link: Link, clock, pred, timeout=2.0):
     ("/dev/ttyDOESNOTEXIST,57600", "serial device /dev/ttyDOESNOTEXIST not found"),
     ("udpin:127.0.0.1:notaport", "expected HOST:PORT"),
     ("udpout:127.0.0.1:70000", "out of range"),
-    ("udpbcast:127.0.0.1:14550", "not supported"),
+    ("udpbcast:127.0.0.1", "expected HOST:PORT"),
+    ("mcast:239.255.145.50:99999", "out of range"),
     ("", "empty connection string"),
 ])
 def test_bad_connection_strings_raise_one_line_link_errors(conn, words):
@@ -97,6 +98,66 @@ def test_udpin_answers_the_peer_and_udpout_reaches_a_listener():
     finally:
         link.close()
         listener.close()
+
+
+def test_udpbcast_and_tcpout_reach_a_pymavlink_peer():
+    from pymavlink import mavutil
+
+    clock = SimClock()
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    link = Link(open_transport(f"udpbcast:127.0.0.1:{port}"), clock, source_system=1)
+    try:
+        link.poll()
+        link.tick()
+        msg = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2.0)
+        assert msg is not None and msg.get_srcComponent() == 154
+        gcs.mav.command_long_send(1, 154, 512, 0, 283, 0, 0, 0, 0, 0, 0)
+        assert poll_until(link, clock, lambda g: g)[0].get_type() == "COMMAND_LONG"
+    finally:
+        link.close()
+        gcs.close()
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    try:
+        link = Link(open_transport(f"tcpout:127.0.0.1:{srv.getsockname()[1]}"), clock, source_system=1)
+        conn, _ = srv.accept()
+        try:
+            link.poll()
+            link.tick()
+            conn.settimeout(2.0)
+            assert conn.recv(1)[:1] == b"\xfd"  # a MAVLink 2 frame: our HEARTBEAT
+        finally:
+            conn.close()
+            link.close()
+    finally:
+        srv.close()
+
+
+def test_mcast_talks_to_pymavlink_mcast():
+    from pymavlink import mavutil
+
+    port = free_udp_port()
+    try:
+        peer = mavutil.mavlink_connection(f"mcast:239.255.145.50:{port}", source_system=255, source_component=190)
+        transport = open_transport(f"mcast:239.255.145.50:{port}")
+    except (OSError, LinkError) as exc:
+        pytest.skip(f"no multicast on this host: {exc}")
+    clock = SimClock()
+    link = Link(transport, clock, source_system=1)
+    try:
+        link.poll()
+        link.tick()
+        msg = peer.recv_match(type="HEARTBEAT", blocking=True, timeout=2.0)
+        assert msg is not None and msg.get_srcComponent() == 154
+        peer.mav.command_long_send(1, 154, 512, 0, 283, 0, 0, 0, 0, 0, 0)
+        got = poll_until(link, clock, lambda g: any(x.get_type() == "COMMAND_LONG" for x in g))
+        assert any(x.get_type() == "COMMAND_LONG" for x in got)
+        assert link.counters["own_echo"] == 0  # our own datagrams are not read back
+    finally:
+        link.close()
+        peer.close()
 
 
 def test_tcp_client_reconnects_after_the_server_restarts():
