@@ -158,6 +158,9 @@ class GimbalApp:
         self.params = params  # the MAVLink parameter service (mavgimbal.params), sees messages first
         self.imu_failure = GimbalDeviceError.NONE
         self.imu_faults: collections.Counter[str] = collections.Counter()
+        # reads that found no new sample within NO_DATA_FAILURE_S of the last one: the loop ran a
+        # little ahead of the part's sample clock, normal and not a fault
+        self.imu_retries = 0
         self.handler_errors: collections.Counter[str] = collections.Counter()  # by message type
         self.cycles = 0
         self._last_sample_s = clock.now_s()
@@ -226,9 +229,11 @@ class GimbalApp:
         return result
 
     def _on_fault(self, fault: ImuFault, now_s: float) -> None:
-        self.imu_faults[fault.kind.value] += 1
         silent_s = fault.t_s - self._last_sample_s
-        if fault.kind is not ImuFaultKind.NO_NEW_DATA or silent_s > NO_DATA_FAILURE_S:
+        if fault.kind is ImuFaultKind.NO_NEW_DATA and silent_s <= NO_DATA_FAILURE_S:
+            self.imu_retries += 1
+        else:
+            self.imu_faults[fault.kind.value] += 1
             if not self.imu_failure:
                 log.warning("IMU fault: %s %s", fault.kind.value, fault.detail)
             self.imu_failure = fault_failure_flags(fault)

@@ -239,13 +239,16 @@ class ParameterService:
 
     def __init__(self, cfg: dict[str, Any], schema: Section, *, own_system: Callable[[], int], own_component: int,
                  appliers: Mapping[str, Applier], authority: ControlAuthority | None = None,
-                 table: tuple[ParamSpec, ...] | None = None, base_cfg: dict[str, Any] | None = None) -> None:
+                 table: tuple[ParamSpec, ...] | None = None, base_cfg: dict[str, Any] | None = None,
+                 validators: Mapping[str, Callable[[dict[str, Any], dict[str, Any]], list[str]]] | None = None) -> None:
         self.table = table if table is not None else build_table(schema)
         self.by_name = {p.name: p for p in self.table}
         self.schema = schema
         sections = dict.fromkeys(p.section for p in self.table)
         self.config = {s: dict(section_of(cfg, s)) for s in sections}
         self._base = {s: dict(section_of(base_cfg or cfg, s)) for s in sections}
+        self._full = cfg  # the rest of the config, for the sections' cross-field rules
+        self.validators = dict(validators or {})
         pcfg = cfg.get("params") or {}
         self.storage_file: str | None = pcfg.get("file")
         self.persist = pcfg.get("persist", "on_request")
@@ -371,6 +374,7 @@ class ParameterService:
         section[spec.key] = value
         try:
             validate({spec.key: spec.schema_key}, {spec.key: value}, spec.section)
+            self._cross_check(spec.section, section)
             applier = self.appliers.get(spec.section)
             if applier is not None:
                 applier(section)  # raises ConfigError (cross-field rules) before changing anything
@@ -378,6 +382,14 @@ class ParameterService:
             return f"{spec.name}: " + "; ".join(exc.problems)
         self.config[spec.section] = section
         return None
+
+    def _cross_check(self, path: str, section: dict[str, Any]) -> None:
+        """The section's cross-field rules (e.g. min < max, neutral inside the limits); ConfigError."""
+        check = self.validators.get(path)
+        if check is not None:
+            problems = check(section, self._full)
+            if problems:
+                raise ConfigError(problems)
 
     def _refuse(self, spec: ParamSpec, reason: str, link_name: str | None) -> list[Outgoing]:
         self.counters["set_refused"] += 1
@@ -456,6 +468,8 @@ class ParameterService:
     def _reset(self, sections: Mapping[str, Mapping[str, Any]]) -> str | None:
         try:
             checked = {s: validate(section_of(self.schema, s), dict(sections[s]), s) for s in self.config}
+            for s, section in checked.items():
+                self._cross_check(s, section)
             for s, section in checked.items():
                 applier = self.appliers.get(s)
                 if applier is not None:
@@ -594,4 +608,5 @@ def make_parameter_service(cfg: dict[str, Any], *, protocol: Any, stabilizer: An
     appliers: dict[str, Applier] = {"stabilizer": apply_stabilizer, "protocol": apply_protocol}
     appliers.update({f"estimator.{kind}": estimator_applier(kind) for kind in ESTIMATORS})
     return ParameterService(cfg, config_mod.SCHEMA, own_system=lambda: protocol.own_system,
-                            own_component=own_component, appliers=appliers, authority=protocol)
+                            own_component=own_component, appliers=appliers, authority=protocol,
+                            validators=config_mod.VALIDATORS)

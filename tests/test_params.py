@@ -137,6 +137,13 @@ def test_bad_set_is_refused_with_the_old_value_echoed_and_the_reason(name, value
     assert why in caplog.text and svc.counters["set_refused"] == 1
 
 
+def test_cross_field_rule_refuses_a_neutral_outside_the_limits() -> None:
+    svc, _, stab = service()
+    out = svc.handle(psets("GMB_NEUT_PITCH", 45.0), 1.0, "gcs")  # pitch_max is 30
+    assert values(out)[0].param_value == 0.0 and stab.p.neutral_pitch_deg == 0.0
+    assert out[1].msg.text.startswith("GMB_NEUT_PITCH") and svc.counters["set_refused"] == 1
+
+
 def test_int32_accepted_in_both_encodings() -> None:
     svc, protocol, stab = service()
     assert decode_int(encode_int(4, "bytewise")) == 4 and decode_int(encode_int(4, "c_cast")) == 4
