@@ -23,6 +23,7 @@ from mavgimbal.gimbal_protocol import GimbalProtocol, Outgoing
 from mavgimbal.imu_adis import SpiBus, fault_failure_flags, open_imu
 from mavgimbal.link import TlogWriter, Transport, make_links
 from mavgimbal.motors import MotorCommand, MotorOutput, MotorState, hardware_motor_output
+from mavgimbal.params import make_parameter_service
 from mavgimbal.stabilizer import Stabilizer, StabilizerParams
 from mavgimbal.types import (
     CarrierState,
@@ -102,6 +103,14 @@ class StabilizerPort(Protocol):
               joints_rad: tuple[float, float] | None, failure: GimbalDeviceError) -> GimbalState: ...
 
 
+class ParameterPort(Protocol):
+    """The MAVLink parameter service (`params.ParameterService`): sees each message before the protocol."""
+
+    def handle(self, msg: Any, now_s: float, link_name: str | None = None) -> list[Outgoing] | None: ...
+
+    def tick(self, now_s: float) -> list[Outgoing]: ...
+
+
 # ---------------------------------------------------------------- the composition root
 
 
@@ -129,7 +138,9 @@ def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transpor
         if autopilot is None:
             raise ValueError("the motor backend drives the autopilot's outputs: an 'autopilot' transport is needed")
         motors = hardware_motor_output(cfg["motors"], clock, autopilot.send, identity=identity)
-    return GimbalApp(clock, imu, LinkService(links, vehicle, protocol), stabilizer, motors)
+    params = make_parameter_service(cfg, protocol=protocol, stabilizer=stabilizer, vehicle=vehicle,
+                                    own_component=int(link_cfg["component_id"]))
+    return GimbalApp(clock, imu, LinkService(links, vehicle, protocol, params), stabilizer, motors)
 
 
 # ---------------------------------------------------------------- the app
@@ -147,27 +158,31 @@ def route(links: Mapping[str, MavLink], outgoing: list[Outgoing]) -> None:
 
 class LinkService:
     """The MAVLink half of the cycle: every link polled, each message through the vehicle's trust filter
-    to the protocol, the replies routed, the links' and the vehicle's periodic duties done.
+    to the parameter service and then (if it was not a parameter message) the protocol, the replies
+    routed, the links', the vehicle's and the parameter service's periodic duties done.
 
     A message whose handling raises is dropped, counted (`handler_errors` of its link, and by type) and
     logged once per type: a packet never stops the control loop."""
 
-    def __init__(self, links: Mapping[str, MavLink], vehicle: Vehicle, protocol: GimbalProtocolPort) -> None:
+    def __init__(self, links: Mapping[str, MavLink], vehicle: Vehicle, protocol: GimbalProtocolPort,
+                 params: ParameterPort | None = None) -> None:
         self.links = dict(links)
         self.vehicle = vehicle
         self.protocol = protocol
+        self.params = params  # the MAVLink parameter service (mavgimbal.params), sees messages first
         self.handler_errors: collections.Counter[str] = collections.Counter()  # by message type
 
     def service(self, now_s: float) -> None:
-        protocol, vehicle, links = self.protocol, self.vehicle, self.links
+        protocol, vehicle, links, params = self.protocol, self.vehicle, self.links, self.params
         protocol.set_vehicle(vehicle.state(now_s))
         for name, link in links.items():
             for msg in link.poll():
                 try:
-                    if vehicle.admit(msg, name, now_s):
-                        route(links, protocol.handle(msg, now_s, name))
-                    else:
+                    if not vehicle.admit(msg, name, now_s):
                         link.counters["untrusted_refused"] += 1
+                        continue
+                    out = params.handle(msg, now_s, name) if params is not None else None
+                    route(links, out if out is not None else protocol.handle(msg, now_s, name))
                 except Exception:
                     self._handler_failed(link, msg)
             link.tick(protocol.system_status)  # HEARTBEAT.system_status
@@ -204,11 +219,15 @@ class GimbalApp:
         self.links = mavlink.links
         self.vehicle = mavlink.vehicle
         self.protocol = mavlink.protocol
+        self.params = mavlink.params
         self.identity = mavlink.vehicle.identity
         self.stabilizer = stabilizer
         self.motors = motors
         self.imu_failure = GimbalDeviceError.NONE
         self.imu_faults: collections.Counter[str] = collections.Counter()
+        # reads that found no new sample within NO_DATA_FAILURE_S of the last one: the loop ran a
+        # little ahead of the part's sample clock, normal and not a fault
+        self.imu_retries = 0
         self.cycles = 0
         self._last_sample_s = clock.now_s()
         self._last_fault: ImuFault | None = None
@@ -252,12 +271,16 @@ class GimbalApp:
             self._next_state_s = now + STATE_PERIOD_S
             self._state = self.stabilizer.state(now, setpoint, carrier, joints, self.imu_failure)
         route(self.links, self.protocol.tick(now, self._state))
+        if self.params is not None:
+            route(self.links, self.params.tick(now))
         return result
 
     def _on_fault(self, fault: ImuFault, now_s: float) -> None:
-        self.imu_faults[fault.kind.value] += 1
         silent_s = fault.t_s - self._last_sample_s
-        if fault.kind is not ImuFaultKind.NO_NEW_DATA or silent_s > NO_DATA_FAILURE_S:
+        if fault.kind is ImuFaultKind.NO_NEW_DATA and silent_s <= NO_DATA_FAILURE_S:
+            self.imu_retries += 1
+        else:
+            self.imu_faults[fault.kind.value] += 1
             if not self.imu_failure:
                 log.warning("IMU fault: %s %s", fault.kind.value, fault.detail)
             self.imu_failure = fault_failure_flags(fault)

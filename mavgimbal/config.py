@@ -7,14 +7,14 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimator, gimbal_protocol, imu_adis, link, servo_output, stabilizer
-from mavgimbal.schema import ConfigError, Key, Section, defaults, render_default, validate
+from mavgimbal import estimation, gimbal_protocol, imu_adis, link, params, servo_output, stabilizer
+from mavgimbal.schema import ConfigError, Key, Section, Validator, defaults, render_default, validate
 
 SCHEMA: Section = {
     "link": link.CONFIG,
     "imu": imu_adis.CONFIG,
     "stabilizer": stabilizer.CONFIG,
-    "estimator": estimator.CONFIG,
+    "estimator": estimation.CONFIG,
     "protocol": gimbal_protocol.CONFIG,
     "motors": {
         "backend": Key("ardupilot-servo", "where joint commands go on hardware: servo outputs through the "
@@ -22,6 +22,17 @@ SCHEMA: Section = {
                        choices=("ardupilot-servo", "px4-actuator")),
         "servo": servo_output.CONFIG,
     },
+    "params": params.CONFIG,
+}
+
+# Each module's cross-field rules (its `validate(section_cfg, full_cfg)`), by section path: what the
+# keys' own ranges cannot say (min < max, a rate the part can run, a key file that loads), checked at
+# load so `config --check`, `sim` and `run` refuse the same files with the same messages.
+VALIDATORS: dict[str, Validator] = {
+    "link": link.validate,
+    "imu": imu_adis.validate,
+    "stabilizer": stabilizer.validate,
+    "motors.servo": servo_output.validate,
 }
 
 # keys that moved: a config still using the old place is told where the key lives now
@@ -50,6 +61,11 @@ def default_config() -> dict[str, Any]:
     return defaults(SCHEMA)
 
 
+def check(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Validate an already assembled config dict (as `load` does a file); raises ConfigError."""
+    return validate(SCHEMA, cfg, validators=VALIDATORS)
+
+
 def default_text() -> str:
     return HEADER + render_default(SCHEMA) + "\n"
 
@@ -73,4 +89,5 @@ def load(path: str | Path | None) -> dict[str, Any]:
     moved = moved_keys(data)
     if moved:
         raise ConfigError(moved)
-    return validate(SCHEMA, data)
+    # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's
+    return validate(SCHEMA, params.merge_stored(data, p), validators=VALIDATORS)

@@ -287,6 +287,13 @@ class Vehicle:
         self._state = VehicleState(t_s=0.0)
         self._state_key: tuple[Any, ...] = ()
 
+    def apply_config(self, link_cfg: Mapping[str, Any]) -> None:
+        """New values of the ``link`` section (a MAVLink PARAM_SET): the timeouts apply at once."""
+        self.cfg.update({k: v for k, v in link_cfg.items() if k in self.cfg})
+        self.carrier_timeout_s = float(self.cfg["carrier_timeout_s"])
+        self.position_timeout_s = float(self.cfg["position_timeout_s"])
+        self.lost_after_s = float(self.cfg["autopilot_lost_s"])
+
     # ------------------------------------------------------------ the trust filter
 
     def _expected(self) -> tuple[int, int] | None:
