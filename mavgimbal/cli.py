@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "mavgimbal.cmd_experiments",
     "mavgimbal.cmd_replay",
     "mavgimbal.cmd_point",
+    "mavgimbal.cmd_tune",
 ]
 DEFAULT_COMMAND = "sim"
 

@@ -37,7 +37,7 @@ from sitl.autopilot import SimulatedAutopilot
 from sitl.autopilot_motion import AutopilotMotion
 from sitl.ground_station import SimulatedGroundStation
 from sitl.motion import CarrierMotion
-from sitl.plant import GimbalPlant, SimulatedMotors
+from sitl.plant import GimbalPlant, PlantParams, SimulatedMotors
 from sitl.scenarios import DEFAULT_SCENARIO, SCENARIOS, sway_motion
 
 SAMPLE_PERIOD_S = 1.0 / 819.2
@@ -78,6 +78,7 @@ class SimOptions:
     autopilot: str | None = None  # a real autopilot's connection string: no simulated autopilot, real time
     protocol_mode: str | None = None  # a ProtocolMode value ("standalone", "device"): overrides protocol.mode
     autopilot_wait_s: float = 10.0  # behind a real autopilot: stop when nothing was heard from it this long
+    plant: PlantParams | None = None  # the simulated gimbal's mechanics (None: sitl.plant's defaults)
 
 
 class _Stats:
@@ -167,7 +168,7 @@ class Simulation:
 
         self.clock: SimClock | MonotonicClock = MonotonicClock() if options.realtime else SimClock()
         clock = self.clock
-        self.plant = GimbalPlant()
+        self.plant = GimbalPlant(options.plant)
         self.sensor = SimulatedAdis16350(clock, seed=options.seed)
         truth0 = self.motion.truth(0.0)
         plant_truth = self.plant.truth(truth0)

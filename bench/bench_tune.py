@@ -1,0 +1,57 @@
+"""Autotune across plants: margins and 1 Hz isolation of the tuned gains against the hand-tuned defaults.
+
+For each simulated plant (inertia ×0.5, ×1, ×3 and friction ×0.5, ×2 of `sitl.plant.PlantParams`), on
+the motor path the config selects, `tuning.tune` identifies both axes through the product's own app;
+printed per plant: the phase/gain margins of the default and of the tuned gains on the identified
+model, and the measured isolation at 1 Hz (line-of-sight error over a 10° carrier sway, the whole
+product in the loop) with each, and their difference (target: tuned within 3 dB of the defaults or
+better, margins >= 45° / 6 dB). All numbers from this one run.
+
+    python bench/bench_tune.py [--seed N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mavgimbal import config, tuning  # noqa: E402
+from sitl.tuning_sim import LockstepRunner, measured_isolation_db, scaled_plant, simulated_gimbal  # noqa: E402
+
+PLANTS = [(0.5, 1.0), (1.0, 1.0), (3.0, 1.0), (1.0, 0.5), (1.0, 2.0), (3.0, 2.0)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    cfg = config.default_config()
+    print(f"motor path: {cfg['motors']['backend']} (simulated)")
+    print("inertia friction | axis  | default PM/GM      | tuned PM/GM        | isolation 1 Hz default  tuned  diff")
+    for inertia, friction in PLANTS:
+        plant = scaled_plant(inertia, friction)
+        sim = simulated_gimbal(cfg, plant, seed=args.seed)
+        try:
+            report = tuning.tune(sim.app, LockstepRunner(sim), measure=False)
+        finally:
+            sim.close()
+        assert report.design is not None
+        tuned = {**cfg, "stabilizer": {**cfg["stabilizer"], **report.design.gains.as_config()}}
+        g = report.design.gains
+        for axis in ("pitch", "yaw"):
+            d, t = report.current_margins[axis], report.design.per_axis[axis]
+            iso_d = measured_isolation_db(cfg, plant, axis, seed=args.seed)
+            iso_t = measured_isolation_db(tuned, plant, axis, seed=args.seed)
+            print(f"  x{inertia:<4g}  x{friction:<4g}  | {axis:5s} | "
+                  f"{d.phase_margin_deg:5.1f}° {d.gain_margin_db:5.1f} dB{'' if d.stable else ' UNST'} | "
+                  f"{t.phase_margin_deg:5.1f}° {t.gain_margin_db:5.1f} dB      | "
+                  f"{iso_d:7.1f} dB {iso_t:7.1f} dB {iso_t - iso_d:+5.1f} dB")
+        print(f"                   tuned gains: angle {g.angle_gain_per_s:.2f}/s, rate P {g.rate_p_gain:.3f}, "
+              f"rate I {g.rate_i_gain_per_s:.1f}/s")
+
+
+if __name__ == "__main__":
+    main()

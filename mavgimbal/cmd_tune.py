@@ -1,0 +1,144 @@
+"""`mavgimbal tune`: identify both axes and set the stabilizer's gains with stated margins (core: tuning.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from mavgimbal import config
+from mavgimbal.cmd_config import report_config_error
+from mavgimbal.schema import ConfigError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "tune", help="identify the gimbal's axes and set the stabilizer gains (autotune)",
+        description="Move each axis with a small stepped sine (±3° by default) while the carrier is at rest, "
+        "identify gain, inertia (as the drive's velocity-loop time constant) and delay, choose the cascaded "
+        "angle/rate gains with the stated phase and gain margins, and compare the predicted and the "
+        "measured step response. Nothing is written without --yes.")
+    p.add_argument("--config", metavar="FILE", help="YAML config (see `mavgimbal config --default`)")
+    p.add_argument("--sim", action="store_true", help="tune the simulated gimbal (same code, lockstep)")
+    p.add_argument("--inertia", type=float, default=1.0, metavar="X",
+                   help="--sim: scale both frames' inertia (default 1)")
+    p.add_argument("--friction", type=float, default=1.0, metavar="X",
+                   help="--sim: scale the bearing friction (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="--sim: seed of the simulation (default 0)")
+    p.add_argument("--amplitude", type=float, default=3.0, metavar="DEG",
+                   help="angle amplitude of the identification (default 3°, at most 10°)")
+    p.add_argument("--phase-margin", type=float, default=45.0, metavar="DEG", help="required (default 45°)")
+    p.add_argument("--gain-margin", type=float, default=6.0, metavar="DB", help="required (default 6 dB)")
+    p.add_argument("--no-step", action="store_true", help="skip the measured step responses")
+    p.add_argument("--yes", action="store_true", help="write the tuned gains (to --output)")
+    p.add_argument("--output", metavar="FILE", help="config file the gains are written to (default: --config)")
+    p.add_argument("--json", action="store_true", help="print one JSON report on stdout")
+    p.set_defaults(func=run)
+
+
+def _problem(args: argparse.Namespace) -> str | None:
+    if not (math.isfinite(args.amplitude) and 0.2 <= args.amplitude <= 10.0):
+        return "--amplitude must be within 0.2 .. 10 degrees"
+    for name in ("inertia", "friction"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and 0.05 <= v <= 20.0):
+            return f"--{name} must be within 0.05 .. 20"
+        if v != 1.0 and not args.sim:
+            return f"--{name} scales the simulated plant: it needs --sim"
+    if not (math.isfinite(args.phase_margin) and 10.0 <= args.phase_margin <= 80.0):
+        return "--phase-margin must be within 10 .. 80 degrees"
+    if not (math.isfinite(args.gain_margin) and 1.0 <= args.gain_margin <= 20.0):
+        return "--gain-margin must be within 1 .. 20 dB"
+    if args.yes and not (args.output or args.config):
+        return "--yes needs a file to write: --config FILE or --output FILE"
+    return None
+
+
+def write_gains(path: str | Path, cfg: dict[str, Any], gains: dict[str, float]) -> list[str]:
+    """Put the gains in the config file's `stabilizer` section (and in the stored MAVLink parameters,
+    which are read over it, if there are any); atomic writes; the written file must load. Returns the
+    files written."""
+    import yaml
+
+    from mavgimbal.params import dump_stored, read_stored, write_atomic
+
+    p = Path(path)
+    data = yaml.safe_load(p.read_text(encoding="utf-8")) if p.exists() else None
+    data = data if isinstance(data, dict) else {}
+    data["stabilizer"] = {**(data.get("stabilizer") or {}), **gains}
+    write_atomic(p, yaml.safe_dump(data, default_flow_style=False, sort_keys=False))
+    written = [str(p)]
+    stored = cfg.get("params", {}).get("file")
+    if stored and Path(stored).exists():
+        doc = read_stored(stored)
+        if any(k in (doc.get("stabilizer") or {}) for k in gains):
+            doc["stabilizer"] = {**doc["stabilizer"], **gains}
+            write_atomic(stored, dump_stored(doc))
+            written.append(str(stored))
+    config.load(p)  # raises ConfigError if what was written would not load
+    return written
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = config.load(args.config)
+    except ConfigError as exc:
+        return report_config_error(exc)
+    problem = _problem(args)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    from mavgimbal import tuning
+
+    closers = []
+    try:
+        if args.sim:
+            from sitl.tuning_sim import LockstepRunner, scaled_plant, simulated_gimbal
+
+            sim = simulated_gimbal(cfg, scaled_plant(args.inertia, args.friction), seed=args.seed)
+            closers.append(sim.close)
+            app, runner = sim.app, LockstepRunner(sim)
+        else:
+            from mavgimbal.clock import MonotonicClock
+            from mavgimbal.hardware import HardwareMissing, open_hardware_app
+
+            clock = MonotonicClock()
+            try:
+                app = open_hardware_app(cfg, clock)
+            except HardwareMissing as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return 1
+            closers.append(app.close)
+            runner = tuning.HardwareRunner(app, clock, 1.0 / cfg["imu"]["sample_rate_hz"])
+        if not args.json:
+            print(f"tuning: keep the vehicle still; each axis moves ±{args.amplitude:g}° for about 4 s",
+                  file=sys.stderr)
+        try:
+            report = tuning.tune(app, runner, amplitude_deg=args.amplitude, phase_margin_deg=args.phase_margin,
+                                 gain_margin_db=args.gain_margin, measure=not args.no_step)
+        except (RuntimeError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+    finally:
+        for close in closers:
+            close()
+    out = report.as_dict()
+    out["sim"] = {"inertia": args.inertia, "friction": args.friction} if args.sim else None
+    written: list[str] = []
+    if args.yes and report.design is not None:
+        try:
+            written = write_gains(args.output or args.config, cfg, report.design.gains.as_config())
+        except (OSError, ConfigError) as exc:
+            print(f"error: gains not written: {exc}", file=sys.stderr)
+            return 1
+    out["written"] = written
+    if args.json:
+        print(json.dumps(out, allow_nan=False, default=str))
+    else:
+        print(tuning.describe(report))
+        print(("written to " + ", ".join(written)) if written else
+              "nothing written (add --yes to write the tuned gains)")
+    return 0

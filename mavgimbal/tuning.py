@@ -1,0 +1,549 @@
+"""Autotune of the stabilizer's cascaded loops: identify each axis, then set the gains with stated margins.
+
+**Experiment** (`FrequencyResponseExperiment`): the app runs as always, with this object in the
+stabilizer's place for a few seconds per axis. It commands the axis' joint rate as a stepped sine —
+at each of `EXPERIMENT_FREQS_HZ`, one period to settle, then whole periods measured — whose angle
+amplitude is `amplitude_deg` (±3°) and whose rate amplitude is capped at `max_rate_dps`, plus a weak
+hold on the joint angle so the axis does not wander. The gyro's rate about the axis (pitch frame y
+for pitch, z for yaw at pitch 0) is demodulated against the command at each frequency (a lock-in:
+Σ y·e^{−jωt} / Σ u·e^{−jωt}), which gives the frequency response of everything between the
+stabilizer's joint-rate command and its gyro: motor backend, the driver's velocity loop, the frame's
+inertia and friction, the IMU's filter and the loop's delays.
+
+**Model** (`PlantModel`): G(s) = K·e^{−sL} / (1 + sT), fitted to the measured response (least squares on
+the complex ratio). T is the inertia as the velocity loop sees it (J / k_v, the driver's velocity gain
+k_v in N m s/rad turns it into kg m²), 1 − K the share of the command lost to viscous friction and
+drag (Coulomb friction shows as a low-frequency gain below 1 as well), L the delay.
+
+**Control law** (stabilizer module doc): cmd = ω_ref + C(s)·(ω_ref − ω), C = kp + ki/s, and
+ω_ref = ka·(θ_ref − θ) (+ the shaped rate). Broken at the joint-rate command, the loop is
+
+    L(s) = G(s) · (C(s) + ka·(1 + C(s))/s)
+
+and the carrier's motion reaches the camera through S = 1/(1 + L) (without the autopilot's rate
+feedforward, which only helps): the isolation at 1 Hz is |S(j2π)| in dB.
+
+**Design** (`design_gains`): the gains are shared by both axes (one set in the config), so they are
+chosen on both identified models at once: of a grid of (ka, kp, ki), those whose loop has at least
+`phase_margin_deg` and `gain_margin_db` on every axis, the one with the best worst-axis isolation at
+1 Hz. The margins are the classical ones of L (phase margin at each gain crossover, gain margin at each
+phase crossover of −180°), computed on a fine frequency grid.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mavgimbal.motors import MotorCommand, MotorState
+from mavgimbal.types import CarrierState, GimbalDeviceError, GimbalSetpoint, GimbalState, ImuSample
+
+EXPERIMENT_FREQS_HZ: tuple[float, ...] = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 14.0, 20.0, 28.0, 40.0, 56.0, 80.0)
+AXES = ("pitch", "yaw")
+ISOLATION_HZ = 1.0
+
+
+# ---------------------------------------------------------------- the experiment
+
+
+@dataclass(frozen=True)
+class AxisResponse:
+    """The measured frequency response of one axis (joint-rate command -> gyro rate)."""
+
+    axis: str
+    freqs_hz: tuple[float, ...]
+    response: tuple[complex, ...]
+    moved_dps: float  # largest gyro rate on the other axes during the run (carrier motion check)
+
+
+class FrequencyResponseExperiment:
+    """Stands in for the stabilizer (`update`, `state`) while it measures one axis (module doc)."""
+
+    def __init__(self, axis: str, stabilizer: Any, amplitude_deg: float = 3.0, max_rate_dps: float = 200.0,
+                 max_accel_dps2: float = 2500.0,
+                 freqs_hz: Sequence[float] = EXPERIMENT_FREQS_HZ, hold_gain_per_s: float = 2.0,
+                 min_measure_s: float = 0.3) -> None:
+        if axis not in AXES:
+            raise ValueError(f"axis {axis!r} (allowed: pitch, yaw)")
+        self.axis = axis
+        self.stabilizer = stabilizer  # its status is reported meanwhile
+        self.amplitude_rad = math.radians(amplitude_deg)
+        self.max_rate = math.radians(max_rate_dps)
+        # the drive's torque limit must not be reached (a saturated response is not the loop's): the
+        # acceleration amplitude, A·ω, is capped as well as the rate
+        self.max_accel = math.radians(max_accel_dps2)
+        self.hold = hold_gain_per_s
+        self.freqs = tuple(freqs_hz)
+        # schedule: (f, start, measure from, end), relative to the first sample
+        self.schedule: list[tuple[float, float, float, float]] = []
+        t = 0.2  # first a short hold
+        for f in self.freqs:
+            period = 1.0 / f
+            n = max(2, math.ceil(min_measure_s / period))
+            self.schedule.append((f, t, t + period, t + period * (1 + n)))
+            t += period * (1 + n)
+        self.duration_s = t + 0.2
+        self._t0: float | None = None
+        self._angle = 0.0  # integrated command (joint angle when the backend has none)
+        self._angle0: float | None = None
+        self._sums = [[0j, 0j] for _ in self.freqs]
+        self._moved = 0.0
+        self.done = False
+
+    def _segment(self, t: float) -> int | None:
+        for i, (_, start, _, end) in enumerate(self.schedule):
+            if start <= t < end:
+                return i
+        return None
+
+    def update(self, sample: ImuSample, setpoint: GimbalSetpoint, carrier: CarrierState | None,
+               joints_rad: tuple[float, float] | None) -> MotorCommand:
+        if self._t0 is None:
+            self._t0 = sample.t_s
+        t = sample.t_s - self._t0
+        if t >= self.duration_s:
+            self.done = True
+            return MotorCommand(MotorState.HOLD)
+        k = 0 if self.axis == "pitch" else 1
+        gyro = sample.gyro_rad_s
+        y = gyro[1] if k == 0 else gyro[2]
+        other = max(abs(gyro[0]), abs(gyro[2] if k == 0 else gyro[1]))
+        self._moved = max(self._moved, other)
+        angle = joints_rad[k] if joints_rad is not None else self._angle
+        if self._angle0 is None:
+            self._angle0 = angle
+        u = -self.hold * (angle - self._angle0)
+        i = self._segment(t)
+        if i is not None:
+            f, start, measure, _ = self.schedule[i]
+            w = 2.0 * math.pi * f
+            a = min(self.amplitude_rad * w, self.max_rate, self.max_accel / w)
+            u += a * math.sin(w * (t - start))
+            if t >= measure:
+                e = cmath.exp(-1j * w * (t - start))
+                self._sums[i][0] += y * e
+                self._sums[i][1] += u * e
+        self._angle += u * 1.0 / 819.2
+        return MotorCommand(MotorState.DRIVE, u if k == 0 else 0.0, u if k == 1 else 0.0)
+
+    def state(self, now_s: float, setpoint: GimbalSetpoint, carrier: CarrierState | None,
+              joints_rad: tuple[float, float] | None, failure: GimbalDeviceError) -> GimbalState:
+        return self.stabilizer.state(now_s, setpoint, carrier, joints_rad, failure)
+
+    def result(self) -> AxisResponse:
+        resp = tuple((s[0] / s[1]) if abs(s[1]) > 0 else complex("nan") for s in self._sums)
+        return AxisResponse(self.axis, self.freqs, resp, math.degrees(self._moved))
+
+
+# ---------------------------------------------------------------- the model
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """G(s) = gain · e^{−s·delay_s} / (1 + s·time_constant_s): joint-rate command -> gyro rate."""
+
+    gain: float
+    time_constant_s: float
+    delay_s: float
+    fit_error: float = 0.0  # RMS of |G_model − G_measured| / |G_measured| over the points
+
+    def response(self, w_rad_s: np.ndarray) -> np.ndarray:
+        s = 1j * np.asarray(w_rad_s, dtype=float)
+        return self.gain * np.exp(-s * self.delay_s) / (1.0 + s * self.time_constant_s)
+
+    def describe(self) -> str:
+        return (f"gain {self.gain:.3f} (friction/drag loses {100 * (1 - self.gain):.1f} % of the command), "
+                f"inertia as time constant J/k_v {1000 * self.time_constant_s:.2f} ms "
+                f"(velocity-loop bandwidth {1 / (2 * math.pi * self.time_constant_s):.1f} Hz), "
+                f"delay {1000 * self.delay_s:.2f} ms (fit error {100 * self.fit_error:.1f} %)")
+
+
+def fit_plant(resp: AxisResponse) -> PlantModel:
+    """Least-squares fit of `PlantModel` to a measured response (relative complex error)."""
+    from scipy.optimize import least_squares
+
+    f = np.array(resp.freqs_hz)
+    h = np.array(resp.response)
+    ok = np.isfinite(h) & (np.abs(h) > 1e-3)
+    f, h = f[ok], h[ok]
+    if len(f) < 4:
+        raise ValueError(f"{resp.axis}: too few usable points in the measured response ({len(f)})")
+    w = 2 * np.pi * f
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        g = PlantModel(x[0], x[1], x[2]).response(w)
+        r = (g - h) / np.abs(h)
+        return np.concatenate([r.real, r.imag])
+
+    best = None
+    for t0 in (0.001, 0.003, 0.01, 0.03):
+        sol = least_squares(residual, x0=[float(np.abs(h[0])), t0, 0.002], bounds=([0.05, 1e-5, 0.0], [5.0, 1.0, 0.05]))
+        if best is None or sol.cost < best.cost:
+            best = sol
+    assert best is not None
+    x = best.x
+    err = float(np.sqrt(np.mean(np.abs((PlantModel(*x).response(w) - h) / np.abs(h)) ** 2)))
+    return PlantModel(float(x[0]), float(x[1]), float(x[2]), err)
+
+
+# ---------------------------------------------------------------- the loop and its margins
+
+
+@dataclass(frozen=True)
+class Gains:
+    angle_gain_per_s: float
+    rate_p_gain: float
+    rate_i_gain_per_s: float
+
+    @classmethod
+    def from_config(cls, stabilizer_cfg: dict[str, Any]) -> Gains:
+        return cls(stabilizer_cfg["angle_gain_per_s"], stabilizer_cfg["rate_p_gain"],
+                   stabilizer_cfg["rate_i_gain_per_s"])
+
+    def as_config(self) -> dict[str, float]:
+        return {"angle_gain_per_s": round(self.angle_gain_per_s, 3), "rate_p_gain": round(self.rate_p_gain, 4),
+                "rate_i_gain_per_s": round(self.rate_i_gain_per_s, 2)}
+
+
+W_GRID = 2 * np.pi * np.logspace(-1.5, 2.6, 1500)  # 0.03 .. 400 Hz (the loop runs at 819.2 Hz)
+
+
+def loop_response(model: PlantModel, g: Gains, w: np.ndarray = W_GRID) -> np.ndarray:
+    s = 1j * w
+    c = g.rate_p_gain + g.rate_i_gain_per_s / s
+    return model.response(w) * (c + g.angle_gain_per_s * (1.0 + c) / s)
+
+
+@dataclass(frozen=True)
+class Margins:
+    phase_margin_deg: float  # at the worst gain crossover; negative: unstable
+    gain_margin_db: float  # at the worst phase crossover (inf: none)
+    crossover_hz: float  # the highest gain crossover
+    isolation_db: float  # |1/(1+L)| at ISOLATION_HZ
+
+    @property
+    def stable(self) -> bool:
+        return self.phase_margin_deg > 0.0 and self.gain_margin_db > 0.0
+
+
+def margins(model: PlantModel, g: Gains, w: np.ndarray = W_GRID) -> Margins:
+    """Phase and gain margins of L (module doc) and the isolation at 1 Hz.
+
+    L has a double integrator (the angle loop around the rate integrator), so its phase starts at
+    −180°: the phase crossovers counted are those above the lowest gain crossover, where |L| falls
+    through 1 in the frequency range the loop acts in.
+    """
+    lr = loop_response(model, g, w)
+    mag = np.abs(lr)
+    phase = np.degrees(np.unwrap(np.angle(lr)))
+    # unwrapped from the double integrator's −180° at the lowest frequency (no wrap at a crossover: a
+    # delay's −360° is not 0°)
+    phase -= 360.0 * np.round((phase[0] + 180.0) / 360.0)
+    cross = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
+    if len(cross) == 0:
+        pm, fc = -180.0, float("nan")
+    else:
+        pm = min(180.0 + phase[i] for i in cross)
+        fc = float(w[cross[-1]] / (2 * np.pi))
+    lo = cross[0] if len(cross) else 0
+    # phase crossovers of −180° (downwards) above the first gain crossover, where |L| must be < 1
+    below = phase + 180.0
+    pc = [i for i in range(lo, len(w) - 1) if below[i] >= 0.0 > below[i + 1]]
+    gm = min((-20.0 * math.log10(mag[i]) for i in pc), default=math.inf)
+    s1 = loop_response(model, g, np.array([2 * np.pi * ISOLATION_HZ]))[0]
+    iso = 20.0 * math.log10(abs(1.0 / (1.0 + s1)))
+    return Margins(pm, gm, fc, iso)
+
+
+@dataclass(frozen=True)
+class Design:
+    gains: Gains
+    per_axis: dict[str, Margins]
+    phase_margin_deg: float  # required
+    gain_margin_db: float
+    candidates: int = 0
+
+
+def design_gains(models: dict[str, PlantModel], phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
+                 max_rate_p: float = 20.0, max_rate_i: float = 2000.0, max_angle: float = 100.0) -> Design:
+    """The gains with the best worst-axis isolation at 1 Hz whose loops keep the margins (module doc)."""
+    best: tuple[float, Gains, dict[str, Margins]] | None = None
+    n = 0
+    for kp in np.geomspace(0.05, max_rate_p, 28):
+        for ratio in (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0):  # ki/kp as a share of the crossover (rad/s)
+            for ka_share in (0.05, 0.1, 0.15, 0.2, 0.3, 0.4):
+                # ki and ka scaled by the loop's own crossover ~ kp·K/T (model of the fastest axis)
+                wc = min(kp * m.gain / max(m.time_constant_s, 1e-4) for m in models.values())
+                wc = min(wc, 1.0 / max(max(m.delay_s for m in models.values()), 1e-4))
+                ki = min(kp * ratio * wc, max_rate_i)
+                ka = min(ka_share * wc, max_angle)
+                g = Gains(float(ka), float(kp), float(ki))
+                ms = {axis: margins(m, g) for axis, m in models.items()}
+                n += 1
+                if all(x.phase_margin_deg >= phase_margin_deg and x.gain_margin_db >= gain_margin_db
+                       for x in ms.values()):
+                    worst = max(x.isolation_db for x in ms.values())
+                    if best is None or worst < best[0]:
+                        best = (worst, g, ms)
+    if best is None:
+        raise ValueError(f"no gains keep {phase_margin_deg:g}° phase and {gain_margin_db:g} dB gain margin on "
+                         "the identified plant (is the delay very long, or the response measured wrongly?)")
+    return Design(best[1], best[2], phase_margin_deg, gain_margin_db, n)
+
+
+# ---------------------------------------------------------------- step responses
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    target_deg: float
+    rise_time_s: float  # 10 % -> 90 % of the step
+    overshoot_pct: float
+    settling_time_s: float  # to within 5 % of the step, for good
+    final_error_deg: float
+
+    def describe(self) -> str:
+        return (f"rise {1000 * self.rise_time_s:.0f} ms, overshoot {self.overshoot_pct:.1f} %, "
+                f"settling (5 %) {1000 * self.settling_time_s:.0f} ms, final error {self.final_error_deg:+.3f}°")
+
+
+def step_metrics(t_s: Sequence[float], angle_deg: Sequence[float], start_deg: float, target_deg: float) -> StepMetrics:
+    t = np.asarray(t_s, dtype=float)
+    y = (np.asarray(angle_deg, dtype=float) - start_deg) / (target_deg - start_deg)
+    t = t - t[0]
+
+    def first(cond: np.ndarray) -> float:
+        idx = np.nonzero(cond)[0]
+        return float(t[idx[0]]) if len(idx) else float("nan")
+
+    rise = first(y >= 0.9) - first(y >= 0.1)
+    outside = np.nonzero(np.abs(y - 1.0) > 0.05)[0]
+    settle = float(t[outside[-1] + 1]) if len(outside) and outside[-1] + 1 < len(t) else (
+        0.0 if not len(outside) else float("nan"))
+    over = max(0.0, float(np.max(y)) - 1.0) * 100.0
+    tail = y[-max(1, len(y) // 10):]
+    return StepMetrics(target_deg - start_deg, rise, over, settle,
+                       float(np.mean(tail) - 1.0) * (target_deg - start_deg))
+
+
+STEP_SLEW_DPS = 1000.0  # the reference's slew during a measured step (nearly a step)
+
+
+def predicted_step(model: PlantModel, g: Gains, step_deg: float, duration_s: float = 0.6,
+                   dt_s: float = 1.0 / 819.2, max_rate_dps: float = 120.0) -> tuple[np.ndarray, np.ndarray]:
+    """The model's response to an angle step through the loop as `measure_step` commands it: the
+    reference slews at STEP_SLEW_DPS, the angle loop's rate reference (shaped rate + ka·error) is
+    clamped to the stabilizer's max_rate_dps. Times, angle (deg)."""
+    n = int(duration_s / dt_s)
+    delay_n = int(round(model.delay_s / dt_s))
+    queue = [0.0] * (delay_n + 1)
+    rate = angle = integ = 0.0
+    target = math.radians(step_deg)
+    slew = math.radians(STEP_SLEW_DPS) * math.copysign(1.0, target)
+    max_rate = math.radians(max_rate_dps)
+    ref = 0.0
+    out = np.empty(n)
+    for k in range(n):
+        shaped_rate = slew if abs(target - ref) > abs(slew * dt_s) else 0.0
+        ref = ref + slew * dt_s if shaped_rate else target
+        rate_ref = shaped_rate + g.angle_gain_per_s * (ref - angle)
+        rate_ref = max(-max_rate, min(max_rate, rate_ref))
+        e = rate_ref - rate
+        cmd = rate_ref + g.rate_p_gain * e + integ
+        integ += g.rate_i_gain_per_s * e * dt_s
+        queue.append(cmd)
+        u = queue.pop(0)
+        rate += (model.gain * u - rate) * dt_s / model.time_constant_s if model.time_constant_s > dt_s else \
+            (model.gain * u - rate)
+        angle += rate * dt_s
+        out[k] = math.degrees(angle)
+    return np.arange(n) * dt_s, out
+
+
+def _finite(d: dict[str, float]) -> dict[str, float | None]:
+    return {k: (v if math.isfinite(v) else None) for k, v in d.items()}
+
+
+@dataclass
+class TuneReport:
+    """Everything `mavgimbal tune` prints (and writes with --yes)."""
+
+    responses: dict[str, AxisResponse] = field(default_factory=dict)
+    models: dict[str, PlantModel] = field(default_factory=dict)
+    design: Design | None = None
+    current: Gains | None = None
+    current_margins: dict[str, Margins] = field(default_factory=dict)
+    predicted_step: dict[str, StepMetrics] = field(default_factory=dict)
+    measured_step: dict[str, StepMetrics] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        def m(x: Margins) -> dict[str, float | None]:
+            def fin(v: float) -> float | None:
+                return round(v, 3) if math.isfinite(v) else None
+            return {"phase_margin_deg": fin(x.phase_margin_deg), "gain_margin_db": fin(x.gain_margin_db),
+                    "crossover_hz": fin(x.crossover_hz), "isolation_1hz_db": fin(x.isolation_db),
+                    "stable": x.stable}
+
+        return {
+            "plant": {a: {"gain": p.gain, "time_constant_s": p.time_constant_s, "delay_s": p.delay_s,
+                          "fit_error": p.fit_error} for a, p in self.models.items()},
+            "response": {a: {"freqs_hz": list(r.freqs_hz), "gain_db": [20 * math.log10(abs(h)) for h in r.response],
+                             "phase_deg": [math.degrees(cmath.phase(h)) for h in r.response]}
+                         for a, r in self.responses.items()},
+            "current": None if self.current is None else self.current.as_config(),
+            "current_margins": {a: m(x) for a, x in self.current_margins.items()},
+            "tuned": None if self.design is None else self.design.gains.as_config(),
+            "tuned_margins": {} if self.design is None else {a: m(x) for a, x in self.design.per_axis.items()},
+            "required": None if self.design is None else {"phase_margin_deg": self.design.phase_margin_deg,
+                                                          "gain_margin_db": self.design.gain_margin_db},
+            "predicted_step": {a: _finite(vars(s)) for a, s in self.predicted_step.items()},
+            "measured_step": {a: _finite(vars(s)) for a, s in self.measured_step.items()},
+        }
+
+
+# ---------------------------------------------------------------- the session (hardware and simulation)
+
+
+class AppRunner:
+    """Runs the app's control cycles until a condition holds (the hardware loop or the lockstep world)."""
+
+    def run_until(self, done: Any, timeout_s: float) -> None: ...
+
+
+class HardwareRunner:
+    """Runs the app on hardware (`hardware.run_loop`, locked to the IMU's samples) until `done()`."""
+
+    def __init__(self, app: Any, clock: Any, period_s: float) -> None:
+        self.app, self.clock, self.period_s = app, clock, period_s
+
+    def run_until(self, done: Any, timeout_s: float) -> None:
+        from mavgimbal.hardware import run_loop
+
+        end = self.clock.now_s() + timeout_s
+        run_loop(self.app, self.clock, self.period_s, lambda: done() or self.clock.now_s() > end)
+
+
+class _SetpointOverride:
+    """The app's protocol with a fixed setpoint (a step for the measured response); the rest delegated."""
+
+    def __init__(self, protocol: Any, setpoint: GimbalSetpoint) -> None:
+        self._protocol = protocol
+        self.setpoint = setpoint
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._protocol, name)
+
+
+def _stabilizer_section(stabilizer: Any) -> dict[str, Any]:
+    p = stabilizer.p
+    return {f: getattr(p, f) for f in p.__dataclass_fields__}
+
+
+def measure_step(app: Any, runner: AppRunner, axis: str, gains: Gains, step_deg: float,
+                 duration_s: float = 0.6) -> tuple[list[float], list[float], float]:
+    """An angle step with `gains` through the real stabilizer, its reference nearly unshaped (fast slew
+    limits for the step): times, the angle the stabilizer measures (deg), the start angle."""
+    from mavgimbal.types import SetpointMode
+
+    stab = app.stabilizer
+    saved = _stabilizer_section(stab)
+    fast = {**saved, **gains.as_config(), f"{axis}_max_rate_dps": STEP_SLEW_DPS, f"{axis}_max_accel_dps2": 100000.0}
+    stab.apply_config(fast)
+    protocol = app.protocol
+    hold = GimbalSetpoint(SetpointMode.ANGLE, pitch_rad=0.0, yaw_rad=0.0)
+    app.protocol = _SetpointOverride(protocol, hold)
+    t0 = app.clock.now_s()
+    runner.run_until(lambda: app.clock.now_s() - t0 > 0.8, 5.0)  # settle at 0
+    r = math.radians(step_deg)
+    app.protocol.setpoint = GimbalSetpoint(SetpointMode.ANGLE, pitch_rad=r if axis == "pitch" else 0.0,
+                                           yaw_rad=r if axis == "yaw" else 0.0)
+    times: list[float] = []
+    angles: list[float] = []
+
+    def angle() -> float:
+        return math.degrees(stab.attitude.pitch_rad if axis == "pitch" else stab.camera_yaw_vehicle_rad)
+
+    start = angle()
+    t1 = app.clock.now_s()
+
+    def record() -> bool:
+        times.append(app.clock.now_s() - t1)
+        angles.append(angle())
+        return app.clock.now_s() - t1 >= duration_s
+
+    try:
+        runner.run_until(record, duration_s + 5.0)
+    finally:
+        app.protocol = protocol
+        stab.apply_config(saved)
+    return times, angles, start
+
+
+def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margin_deg: float = 45.0,
+         gain_margin_db: float = 6.0, step_deg: float = 3.0, measure: bool = True) -> TuneReport:
+    """Identify both axes, design the gains, predict and measure their step responses (module doc).
+
+    The app's gains are left as they were: the caller writes the tuned ones if the user confirms.
+    """
+    report = TuneReport()
+    stab = app.stabilizer
+    report.current = Gains(stab.p.angle_gain_per_s, stab.p.rate_p_gain, stab.p.rate_i_gain_per_s)
+    for axis in AXES:
+        exp = FrequencyResponseExperiment(axis, stab, amplitude_deg=amplitude_deg)
+        app.stabilizer = exp
+        try:
+            runner.run_until(lambda exp=exp: exp.done, exp.duration_s + 5.0)
+        finally:
+            app.stabilizer = stab
+        if not exp.done:
+            raise RuntimeError(f"{axis}: the identification did not finish (the control loop is not running?)")
+        resp = exp.result()
+        if resp.moved_dps > 30.0:
+            raise RuntimeError(f"{axis}: the carrier moved during the identification ({resp.moved_dps:.0f}°/s on "
+                               "the other axes); keep the vehicle still and run again")
+        report.responses[axis] = resp
+        report.models[axis] = fit_plant(resp)
+    report.design = design_gains(report.models, phase_margin_deg, gain_margin_db)
+    report.current_margins = {a: margins(m, report.current) for a, m in report.models.items()}
+    g = report.design.gains
+    for axis, model in report.models.items():
+        t, y = predicted_step(model, g, step_deg, max_rate_dps=stab.p.max_rate_dps)
+        report.predicted_step[axis] = step_metrics(t, y, 0.0, step_deg)
+        if measure:
+            times, angles, start = measure_step(app, runner, axis, g, step_deg)
+            report.measured_step[axis] = step_metrics(times, angles, start, start + step_deg)
+    return report
+
+
+def describe(report: TuneReport) -> str:
+    lines = [f"{axis} plant: {model.describe()}" for axis, model in report.models.items()]
+
+    def m(x: Margins) -> str:
+        gm = "inf" if not math.isfinite(x.gain_margin_db) else f"{x.gain_margin_db:.1f} dB"
+        state = "" if x.stable else "  UNSTABLE"
+        return (f"phase margin {x.phase_margin_deg:.1f}°, gain margin {gm}, crossover {x.crossover_hz:.1f} Hz, "
+                f"isolation at 1 Hz {x.isolation_db:.1f} dB{state}")
+    if report.current is not None:
+        c = report.current
+        lines.append(f"current gains: angle {c.angle_gain_per_s:g}/s, rate P {c.rate_p_gain:g}, "
+                     f"rate I {c.rate_i_gain_per_s:g}/s")
+        for axis, x in report.current_margins.items():
+            lines.append(f"  {axis}: {m(x)}")
+    if report.design is not None:
+        d = report.design
+        g = d.gains.as_config()
+        lines.append(f"tuned gains (>= {d.phase_margin_deg:g}° phase, >= {d.gain_margin_db:g} dB gain margin): "
+                     f"angle {g['angle_gain_per_s']:g}/s, rate P {g['rate_p_gain']:g}, "
+                     f"rate I {g['rate_i_gain_per_s']:g}/s")
+        for axis, x in d.per_axis.items():
+            lines.append(f"  {axis}: {m(x)}")
+    for axis, s in report.predicted_step.items():
+        lines.append(f"{axis} step {s.target_deg:g}°: predicted {s.describe()}")
+        if axis in report.measured_step:
+            lines.append(f"{' ' * len(axis)} step {s.target_deg:g}°: measured  {report.measured_step[axis].describe()}")
+    return "\n".join(lines)
