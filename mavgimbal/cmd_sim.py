@@ -9,7 +9,7 @@ import signal
 import sys
 from typing import Any
 
-from mavgimbal import config
+from mavgimbal import config, service
 from mavgimbal.cmd_config import report_config_error
 from mavgimbal.schema import ConfigError
 
@@ -193,6 +193,16 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    notifier = service.Notifier.from_env()
+    realtime_setup = None
+    if options.realtime:
+        # as `run` does on the companion computer: after start-up, the `service` section's scheduling
+        # and gc.freeze(), and systemd's READY/WATCHDOG when started by a Type=notify unit
+        realtime_setup = service.apply_realtime(cfg["service"])
+        watchdog = service.Watchdog.from_env(notifier)
+        if watchdog.enabled:
+            sim.on_cycle = watchdog.tick
+        notifier.ready("simulated gimbal running")
     # SIGTERM (systemd, kill) and SIGINT (Ctrl-C) end the run at a cycle boundary: the partial summary
     # is printed, the .tlog closed after a whole frame, the signing timestamp saved
     previous = {sig: signal.signal(sig, lambda signum, _frame: sim.request_stop(signal.Signals(signum).name))
@@ -201,9 +211,13 @@ def run(args: argparse.Namespace) -> int:
         progress = None if args.json else _status_progress()
         summary = sim.run(progress=progress)
     finally:
+        notifier.stopping()
         sim.close()
+        notifier.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    if realtime_setup is not None:
+        summary["realtime_setup"] = realtime_setup
     if args.json:
         print(json.dumps(summary, allow_nan=False, default=str))
     else:

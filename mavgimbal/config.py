@@ -7,7 +7,7 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimation, gimbal_protocol, imu_adis, link, servo_output, stabilizer
+from mavgimbal import estimation, gimbal_protocol, imu_adis, link, service, servo_output, stabilizer
 from mavgimbal.schema import ConfigError, Key, Section, Validator, defaults, render_default, validate
 
 SCHEMA: Section = {
@@ -22,6 +22,7 @@ SCHEMA: Section = {
                        choices=("ardupilot-servo", "px4-actuator")),
         "servo": servo_output.CONFIG,
     },
+    "service": service.CONFIG,
 }
 
 # Each module's cross-field rules (its `validate(section_cfg, full_cfg)`), by section path: what the
@@ -32,6 +33,7 @@ VALIDATORS: dict[str, Validator] = {
     "imu": imu_adis.validate,
     "stabilizer": stabilizer.validate,
     "motors.servo": servo_output.validate,
+    "service": service.validate,
 }
 
 HEADER = """\

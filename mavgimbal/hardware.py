@@ -13,6 +13,7 @@ import signal
 from collections.abc import Callable
 from typing import Any
 
+from mavgimbal import service
 from mavgimbal.app import GimbalApp, build_app
 from mavgimbal.clock import Clock, MonotonicClock
 from mavgimbal.imu_adis import AdisError, SpiBus
@@ -85,10 +86,18 @@ def run_hardware(cfg: dict[str, Any]) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     period_s = 1.0 / cfg["imu"]["sample_rate_hz"]
+    # start-up is over: real-time scheduling and gc.freeze() now, then tell systemd (Type=notify) that
+    # the service is up, and feed its watchdog from the loop itself
+    log.info("real-time set-up: %s", service.apply_realtime(cfg["service"]))
+    notifier = service.Notifier.from_env()
+    watchdog = service.Watchdog.from_env(notifier)
     log.info("running: control loop at %.1f Hz", 1.0 / period_s)
+    notifier.ready(f"control loop at {1.0 / period_s:.1f} Hz")
     try:
-        run_loop(app, clock, period_s, lambda: stop)
+        run_loop(app, clock, period_s, lambda: stop, before_cycle=watchdog.tick if watchdog.enabled else None)
     finally:
+        notifier.stopping()
         app.motors.command(MotorCommand(MotorState.HOLD))
         app.close()
+        notifier.close()
     return 0

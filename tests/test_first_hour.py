@@ -114,3 +114,40 @@ def test_autopilot_that_never_speaks_is_not_a_success() -> None:
     assert "NO AUTOPILOT heard" in result.stdout
     assert "the carrier follows its reported attitude" not in result.stdout
     assert "gcs:" not in result.stderr  # the warning names the autopilot link only
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_realtime_summary_scores_the_target_a_ground_station_commanded() -> None:
+    import json
+    import subprocess
+    import sys
+    import time
+
+    from tests.conftest import cli_env, free_udp_port, stop_process
+
+    port = free_udp_port()
+    sim = subprocess.Popen([sys.executable, "-m", "mavgimbal", "sim", "--realtime", "--json", "--duration", "12",
+                            "--scenario", "still", "--gcs", f"udpout:127.0.0.1:{port}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env())
+    try:
+        time.sleep(1.0)
+        point = run_cli("point", "--connect", f"udpin:127.0.0.1:{port}", "--pitch", "-30", "--yaw", "20",
+                        "--timeout", "8", timeout=60)
+        assert point.returncode == 0, point.stdout + point.stderr
+        t_point = time.monotonic()
+        out, err = sim.communicate(timeout=60)
+    finally:
+        stop_process(sim)
+    assert sim.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["command"] == {"pitch_deg": pytest.approx(-30.0), "yaw_deg": pytest.approx(20.0),
+                                  "yaw_frame": "vehicle", "source": "protocol"}
+    # scored from 2 s after the command on, against it: the camera is there, so the error is a fraction
+    # of the 30° / 20° it would be against the default target (loose: a loaded machine stalls real time)
+    assert summary["metrics_from_s"] > 2.0
+    assert summary["final"]["camera_pitch_deg"] == pytest.approx(-30.0, abs=10.0)
+    assert summary["final"]["camera_yaw_deg"] == pytest.approx(20.0, abs=10.0)
+    assert summary["los_error_deg"]["pitch"]["rms"] < 15.0, summary["los_error_deg"]
+    assert summary["los_error_deg"]["heading"]["rms"] < 10.0, summary["los_error_deg"]
+    assert time.monotonic() - t_point < 60
