@@ -22,6 +22,7 @@ from mavgimbal.gimbal_protocol import GimbalProtocol, Outgoing
 from mavgimbal.imu_adis import SpiBus, fault_failure_flags, open_imu
 from mavgimbal.link import TlogWriter, Transport, make_links
 from mavgimbal.motors import MotorCommand, MotorOutput, MotorState, hardware_motor_output
+from mavgimbal.params import make_parameter_service
 from mavgimbal.stabilizer import Stabilizer, StabilizerParams
 from mavgimbal.types import (
     CarrierState,
@@ -100,6 +101,14 @@ class StabilizerPort(Protocol):
               joints_rad: tuple[float, float] | None, failure: GimbalDeviceError) -> GimbalState: ...
 
 
+class ParameterPort(Protocol):
+    """The MAVLink parameter service (`params.ParameterService`): sees each message before the protocol."""
+
+    def handle(self, msg: Any, now_s: float, link_name: str | None = None) -> list[Outgoing] | None: ...
+
+    def tick(self, now_s: float) -> list[Outgoing]: ...
+
+
 # ---------------------------------------------------------------- the composition root
 
 
@@ -126,7 +135,9 @@ def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transpor
         if autopilot is None:
             raise ValueError("the motor backend drives the autopilot's outputs: an 'autopilot' transport is needed")
         motors = hardware_motor_output(cfg["motors"], clock, autopilot.send, identity=identity)
-    return GimbalApp(clock, imu, links, protocol, stabilizer, motors, identity)
+    params = make_parameter_service(cfg, protocol=protocol, stabilizer=stabilizer,
+                                    own_component=int(link_cfg["component_id"]))
+    return GimbalApp(clock, imu, links, protocol, stabilizer, motors, identity, params=params)
 
 
 # ---------------------------------------------------------------- the app
@@ -135,7 +146,7 @@ def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transpor
 class GimbalApp:
     def __init__(self, clock: Clock, imu: ImuReader, links: Mapping[str, MavLink], protocol: GimbalProtocolPort,
                  stabilizer: StabilizerPort, motors: MotorOutput, identity: Identity,
-                 autopilot_link: str = "autopilot") -> None:
+                 autopilot_link: str = "autopilot", params: ParameterPort | None = None) -> None:
         self.clock = clock
         self.imu = imu
         self.links = dict(links)
@@ -144,6 +155,7 @@ class GimbalApp:
         self.motors = motors
         self.identity = identity
         self.autopilot_link = autopilot_link
+        self.params = params  # the MAVLink parameter service (mavgimbal.params), sees messages first
         self.imu_failure = GimbalDeviceError.NONE
         self.imu_faults: collections.Counter[str] = collections.Counter()
         # reads that found no new sample within NO_DATA_FAILURE_S of the last one: the loop ran a
@@ -165,11 +177,12 @@ class GimbalApp:
                 self.links[out.link_name].send(out.msg)
 
     def _service_links(self, now_s: float) -> None:
-        protocol = self.protocol
+        protocol, params = self.protocol, self.params
         for name, link in self.links.items():
             for msg in link.poll():
                 try:
-                    self._route(protocol.handle(msg, now_s, name))
+                    out = params.handle(msg, now_s, name) if params is not None else None
+                    self._route(out if out is not None else protocol.handle(msg, now_s, name))
                 except Exception:  # a packet must never stop the control loop: drop it, count it
                     self._handler_failed(link, msg)
             link.tick(protocol.system_status)  # HEARTBEAT.system_status
@@ -211,6 +224,8 @@ class GimbalApp:
             self._next_state_s = now + STATE_PERIOD_S
             self._state = self.stabilizer.state(now, setpoint, carrier, joints, self.imu_failure)
         self._route(self.protocol.tick(now, self._state))
+        if self.params is not None:
+            self._route(self.params.tick(now))
         return result
 
     def _on_fault(self, fault: ImuFault, now_s: float) -> None:

@@ -7,7 +7,7 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimation, gimbal_protocol, imu_adis, link, service, servo_output, stabilizer
+from mavgimbal import estimation, gimbal_protocol, imu_adis, link, params, service, servo_output, stabilizer
 from mavgimbal.schema import ConfigError, Key, Section, Validator, defaults, render_default, validate
 
 SCHEMA: Section = {
@@ -22,6 +22,7 @@ SCHEMA: Section = {
                        choices=("ardupilot-servo", "px4-actuator")),
         "servo": servo_output.CONFIG,
     },
+    "params": params.CONFIG,
     "service": service.CONFIG,
 }
 
@@ -71,4 +72,5 @@ def load(path: str | Path | None) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError([f"{p}: not valid YAML{where}: {problem}"]) from None
-    return validate(SCHEMA, data, validators=VALIDATORS)
+    # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's
+    return validate(SCHEMA, params.merge_stored(data, p), validators=VALIDATORS)
