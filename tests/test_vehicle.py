@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 
 import pytest
 
@@ -22,7 +23,10 @@ from sitl.autopilot import SimulatedAutopilot
 from sitl.motion import CarrierTruth, still
 from tests.mavpeer import NAN, GimbalSide, Peer, m
 
-PX4_DIR = "/work/shared/data/px4"
+# the recorded PX4 session sits beside the repository (../shared/data/px4) when it is checked out there
+PX4_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "px4"
+if not PX4_DIR.exists():
+    PX4_DIR = Path("/work/shared/data/px4")
 AP, SPOOF = Peer(1, 1), Peer(1, 1)  # the spoofer claims the autopilot's ids on the other link
 OTHER_AP = Peer(42, 1)
 
