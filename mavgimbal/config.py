@@ -7,8 +7,8 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimation, gimbal_protocol, imu_adis, link, servo_output, stabilizer
-from mavgimbal.schema import ConfigError, Key, Section, defaults, render_default, validate
+from mavgimbal import estimation, gimbal_protocol, imu_adis, link, params, service, servo_output, stabilizer
+from mavgimbal.schema import ConfigError, Key, Section, Validator, defaults, render_default, validate
 
 SCHEMA: Section = {
     "link": link.CONFIG,
@@ -22,7 +22,36 @@ SCHEMA: Section = {
                        choices=("ardupilot-servo", "px4-actuator")),
         "servo": servo_output.CONFIG,
     },
+    "params": params.CONFIG,
+    "service": service.CONFIG,
 }
+
+# Each module's cross-field rules (its `validate(section_cfg, full_cfg)`), by section path: what the
+# keys' own ranges cannot say (min < max, a rate the part can run, a key file that loads), checked at
+# load so `config --check`, `sim` and `run` refuse the same files with the same messages.
+VALIDATORS: dict[str, Validator] = {
+    "link": link.validate,
+    "imu": imu_adis.validate,
+    "stabilizer": stabilizer.validate,
+    "motors.servo": servo_output.validate,
+    "service": service.validate,
+}
+
+# keys that moved: a config still using the old place is told where the key lives now
+MOVED: dict[tuple[str, str], str] = {
+    ("stabilizer", "carrier_timeout_s"): "link.carrier_timeout_s (one staleness rule for all the autopilot's "
+                                         "data)",
+}
+
+
+def moved_keys(data: Any) -> list[str]:
+    """One problem per moved key found in the raw YAML data."""
+    if not isinstance(data, dict):
+        return []
+    return [f"{section}.{key}: moved to {where}; set it there"
+            for (section, key), where in MOVED.items()
+            if isinstance(data.get(section), dict) and key in data[section]]
+
 
 HEADER = """\
 # mavgimbal configuration (YAML). Every key is optional; a missing key takes the default shown.
@@ -32,6 +61,11 @@ HEADER = """\
 
 def default_config() -> dict[str, Any]:
     return defaults(SCHEMA)
+
+
+def check(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Validate an already assembled config dict (as `load` does a file); raises ConfigError."""
+    return validate(SCHEMA, cfg, validators=VALIDATORS)
 
 
 def default_text() -> str:
@@ -54,4 +88,8 @@ def load(path: str | Path | None) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError([f"{p}: not valid YAML{where}: {problem}"]) from None
-    return validate(SCHEMA, data)
+    moved = moved_keys(data)
+    if moved:
+        raise ConfigError(moved)
+    # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's
+    return validate(SCHEMA, params.merge_stored(data, p), validators=VALIDATORS)

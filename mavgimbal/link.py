@@ -1,27 +1,25 @@
-"""The MAVLink side: byte transports, framing, identity, heartbeat, autopilot state, signing, .tlog.
+"""The MAVLink side: byte transports, framing, heartbeat, health, signing, .tlog.
 
 A `Link` turns a byte `Transport` (serial, UDP, TCP, or an in-memory pipe for lockstep simulation)
 into decoded pymavlink messages and back. It owns everything that is about the *link* rather than
-about the gimbal protocol:
+about the gimbal protocol or the vehicle (`vehicle.Vehicle` decodes what the autopilot says):
 
 * framing with resynchronisation: junk and corrupted frames are counted and dropped, a bad CRC only
   skips one byte so a valid frame right behind garbage is still found; MAVLink 1 frames are counted
   and dropped (gimbal v2 needs MAVLink 2, see `problems()`);
-* identity: our system id is configured or learned from the autopilot's HEARTBEAT (compid 1,
-  autopilot != MAV_AUTOPILOT_INVALID); until it is known nothing is sent, for at most
-  ``sysid_wait_s``, after which sysid 1 is used (and replaced as soon as the autopilot shows up);
-* HEARTBEAT at 1 Hz from `tick()` — the same loop that dispatches, so it stops when the loop stops
-  and never starts before the first `poll()`;
+* speaking as our `vehicle.Identity` (configured, or learned by `vehicle.Vehicle` from the autopilot's
+  HEARTBEAT); until it is known nothing is sent, for at most ``sysid_wait_s``, after which sysid 1 is
+  used (and replaced as soon as the autopilot shows up);
+* HEARTBEAT at ``heartbeat_hz`` from `tick()` — the same loop that dispatches, so it stops when the
+  loop stops and never starts before the first `poll()`;
 * target filtering: messages addressed to another system or component never leave `poll()`;
-* the autopilot's attitude: AUTOPILOT_STATE_FOR_GIMBAL_DEVICE (286), requested with
-  MAV_CMD_SET_MESSAGE_INTERVAL when it does not arrive, ATTITUDE_QUATERNION/ATTITUDE as fallback,
-  time-aligned to the app clock (`carrier_state()`);
 * link loss (nothing valid for ``link_timeout_s``) and re-opening of transports that failed (a serial
   device that disappears and returns, a TCP peer that went away);
 * MAVLink 2 signing (`Signing`): outgoing frames signed, unsigned or wrongly signed commands and
   setpoints dropped and counted, the timestamp persisted across restarts;
-* an optional `.tlog` (`TlogWriter`) of every frame sent and received, in the format of pymavlink's
-  ``mavlogfile`` and QGroundControl's telemetry logs (8-byte big-endian µs epoch time + raw frame).
+* optional `.tlog` files (`TlogWriter`, one per session in a log directory, rotated by size) of every
+  frame sent and received, in the format of pymavlink's ``mavlogfile`` and QGroundControl's telemetry
+  logs (8-byte big-endian µs epoch time + raw frame).
 
 Everything reads time from the `Clock` given to it, so it runs unchanged in lockstep simulation.
 """
@@ -32,21 +30,19 @@ import contextlib
 import errno
 import hashlib
 import logging
-import math
 import os
 import re
 import socket
 import struct
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 from mavgimbal.clock import Clock
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.rotations import euler_to_quat, quat_to_euler  # MAVLink's Z-Y-X, Hamilton (w, x, y, z)
 from mavgimbal.schema import Key, Section
-from mavgimbal.types import CarrierState
+from mavgimbal.vehicle import CONFIG as VEHICLE_CONFIG
 from mavgimbal.vehicle import MAV_COMP_ID_GIMBAL, Identity
 
 log = logging.getLogger("mavgimbal.link")
@@ -69,39 +65,66 @@ CONFIG: Section = {
                      max=255),
     "component_id": Key(154, "our MAVLink component id (154 = MAV_COMP_ID_GIMBAL; 171-175 for gimbals "
                         "2-6; 0-6 are not allowed)", int, min=7, max=255),
-    "autopilot_component_id": Key(1, "component id of the autopilot", min=1, max=255),
     "sysid_wait_s": Key(3.0, "how long to stay silent waiting for the autopilot's HEARTBEAT before "
                         "falling back to system id 1", min=0.0, max=600.0),
     "link_timeout_s": Key(3.0, "a link with no valid message for this long is reported lost",
                           min=0.5, max=60.0),
     "reconnect_interval_s": Key(1.0, "how often a failed transport is re-opened", min=0.1, max=60.0),
-    "carrier_timeout_s": Key(0.5, "vehicle attitude older than this is stale (no earth-frame yaw)",
-                             min=0.05, max=10.0),
-    "request_autopilot_state_after_s": Key(2.0, "ask for AUTOPILOT_STATE_FOR_GIMBAL_DEVICE when it has "
-                                           "not arrived this long after the autopilot's HEARTBEAT",
-                                           min=0.1, max=60.0),
-    "request_repeat_s": Key(5.0, "repeat that request this often while the message is absent",
-                            min=0.5, max=600.0),
-    "autopilot_state_interval_us": Key(20000, "interval asked for AUTOPILOT_STATE_FOR_GIMBAL_DEVICE",
-                                       min=1000, max=1_000_000),
+    "heartbeat_hz": Key(1.0, "rate of our HEARTBEAT on every link (MAVLink's default is 1 Hz; some test tools "
+                        "expect the type within 0.1 s of connecting and need 10)", min=0.1, max=50.0),
+    **VEHICLE_CONFIG,  # the autopilot side's keys (vehicle.Vehicle reads them)
     "signing": {
         "enabled": Key(False, "sign outgoing frames and reject unsigned/wrongly signed commands and "
                        "setpoints"),
         "key_file": Key(None, "file with the 32-byte secret key: raw 32 bytes, 64 hex digits, or a "
                         "passphrase (key = SHA-256 of it, as MAVProxy and QGroundControl do)", kind=str,
-                        nullable=True),
+                        nullable=True, exists="file"),
         "timestamp_file": Key(None, "where the signing timestamp is kept across restarts (default: "
                               "the key file + '.timestamp')", kind=str, nullable=True),
         "link_id": Key(0, "signing link id of our outgoing frames", min=0, max=255),
         "require_all": Key(False, "reject every unsigned message, not only commands and setpoints"),
     },
-    "tlog": Key(None, "write all traffic of all links to this .tlog file (null: no log)", kind=str,
-                nullable=True),
+    "tlog_dir": Key(None, "write all traffic of all links to a .tlog per session in this existing "
+                    "directory, named by the start time (null: no log)", kind=str, nullable=True,
+                    exists="dir"),
+    "tlog_max_mb": Key(64.0, "a session's .tlog continues in a new file past this size (MiB)", float,
+                       min=0.01, max=1e6),
 }
 
 
 class LinkError(RuntimeError):
     """A link that cannot be opened or used; the message is one line naming what is missing."""
+
+
+def validate(section_cfg: dict[str, Any], full_cfg: dict[str, Any]) -> list[str]:
+    """Cross-field rules of the ``link`` section (config.load runs them): connection strings that
+    parse, signing with a usable key and a timestamp file that can be written."""
+    problems = []
+    for name in ("autopilot", "gcs"):
+        conn = section_cfg[name]
+        if conn is None:
+            continue
+        problem = connection_problem(conn)
+        if problem:
+            problems.append(f"link.{name}: {problem} (allowed: udpin:/udpout:/udpbcast:/tcp:/tcpin:HOST:PORT, "
+                            "mcast:[GROUP:]PORT or a serial device)")
+    sig = section_cfg["signing"]
+    if sig["enabled"]:
+        if not sig["key_file"]:
+            problems.append("link.signing.key_file: signing is enabled but no key file is given (allowed: the "
+                            "path of an existing file)")
+        else:
+            try:
+                load_signing_key(sig["key_file"])
+            except LinkError as exc:
+                problems.append(f"link.signing.key_file: {exc} (allowed: 32 raw bytes, 64 hex digits or a "
+                                "passphrase)")
+            ts_file = sig["timestamp_file"] or sig["key_file"] + ".timestamp"
+            folder = os.path.dirname(os.path.abspath(ts_file))
+            if not os.path.isdir(folder) or not os.access(folder, os.W_OK | os.X_OK):
+                problems.append(f"link.signing.timestamp_file: {ts_file}: its folder {folder} is missing or not "
+                                "writable (allowed: a file in an existing, writable directory)")
+    return problems
 
 
 # ---------------------------------------------------------------- transports
@@ -176,9 +199,11 @@ class UdpTransport:
     MAX_PEERS = 8
     datagram = True  # whole frames per datagram: the parser never waits for a frame's rest
 
-    def __init__(self, host: str, port: int, listen: bool, description: str) -> None:
+    def __init__(self, host: str, port: int, listen: bool, description: str, broadcast: bool = False) -> None:
         self.description = description
         self._host, self._port, self._listen = host, port, listen
+        # pymavlink's ``udpbcast:``: send to the broadcast address until a MAVLink peer answers, then to it
+        self._broadcast = broadcast
         self._peers: dict[tuple[str, int], float] = {}
         self._dest = (host, port)
         self._sock = self._open()
@@ -188,6 +213,8 @@ class UdpTransport:
         sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            if self._broadcast:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
             if self._listen:  # no SO_REUSEADDR: two listeners on one UDP port would split the traffic
                 sock.bind((self._host, self._port))
             sock.setblocking(False)
@@ -213,6 +240,9 @@ class UdpTransport:
                 continue
             if self._listen and data[:1] in (b"\xfd", b"\xfe"):  # answer MAVLink senders, not junk
                 self._peers[addr[:2]] = time.monotonic()
+            elif self._broadcast and data[:1] in (b"\xfd", b"\xfe"):
+                self._dest = addr[:2]
+                self._broadcast = False
             chunks.append(data)
             total += len(data)
         if not chunks:
@@ -246,6 +276,64 @@ class UdpTransport:
         with contextlib.suppress(OSError):
             self._sock.close()
         self._sock = self._open()
+
+
+class McastTransport:
+    """UDP multicast, as pymavlink's ``mcast:[GROUP:]PORT`` (default group 239.255.145.50, port 14550):
+    joins the group to receive, sends to it from a second socket, and drops its own datagrams (those from
+    the sending socket's port)."""
+
+    datagram = True
+    DEFAULT_GROUP = "239.255.145.50"
+
+    def __init__(self, group: str, port: int, description: str) -> None:
+        self.description = description
+        self._group, self._port = group, port
+        self._rx, self._tx = self._open()
+
+    def _open(self) -> tuple[socket.socket, socket.socket]:
+        rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            rx.bind((self._group, self._port))
+            mreq = struct.pack("4sl", socket.inet_aton(self._group), socket.INADDR_ANY)
+            rx.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+            rx.setblocking(False)
+            tx.setblocking(False)
+            tx.connect((self._group, self._port))
+        except OSError:
+            rx.close()
+            tx.close()
+            raise
+        return rx, tx
+
+    def read(self) -> bytes:
+        chunks: list[bytes] = []
+        total = 0
+        own_port = self._tx.getsockname()[1]
+        while total < _MAX_READ_BYTES:
+            try:
+                data, addr = self._rx.recvfrom(65535)
+            except BlockingIOError:
+                break
+            if addr[1] == own_port:
+                continue
+            chunks.append(data)
+            total += len(data)
+        return b"".join(chunks)
+
+    def write(self, data: bytes) -> None:
+        with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
+            self._tx.send(data)
+
+    def close(self) -> None:
+        self._rx.close()
+        self._tx.close()
+
+    def reopen(self) -> None:
+        self.close()
+        self._rx, self._tx = self._open()
 
 
 class TcpTransport:
@@ -449,47 +537,80 @@ def _host_port(rest: str, what: str) -> tuple[str, int]:
     return host, port
 
 
+_NETWORK_SCHEMES = ("udpin", "udp", "udpout", "udpbcast", "tcp", "tcpout", "tcpin", "mcast")
+
+
+def _parse_network(conn: str) -> tuple[str, str, int] | None:
+    """(scheme, host, port) of a network connection string, None for a serial device; LinkError when
+    the string names a network scheme but not a usable address."""
+    scheme, sep, rest = conn.partition(":")
+    scheme = scheme.lower()
+    if not sep or scheme not in _NETWORK_SCHEMES:
+        return None
+    if scheme == "mcast":
+        if not rest:
+            return scheme, McastTransport.DEFAULT_GROUP, 14550
+        if rest.isdigit():
+            _, port = _host_port(f"{McastTransport.DEFAULT_GROUP}:{rest}", conn)
+            return scheme, McastTransport.DEFAULT_GROUP, port
+    host, port = _host_port(rest, conn)
+    return scheme, host, port
+
+
+def connection_problem(connection: str) -> str | None:
+    """Why a connection string cannot be used, judged without opening it (None: it parses)."""
+    conn = connection.strip()
+    if not conn:
+        return "empty connection string"
+    try:
+        _parse_network(conn)
+    except LinkError as exc:
+        return str(exc)
+    return None
+
+
 def open_transport(connection: str, baud: int = 115200) -> Transport:
     """Open a byte transport from a pymavlink-style connection string.
 
     ``udpin:HOST:PORT`` (also ``udp:``) listens, ``udpout:HOST:PORT`` sends to a listener,
-    ``tcp:HOST:PORT`` connects, ``tcpin:HOST:PORT`` listens for one client, anything else is a serial
-    device, optionally with the baud rate: ``/dev/ttyACM0,921600`` or ``/dev/ttyACM0:921600``
-    (``serial:`` prefix allowed). Raises `LinkError` with a one-line reason.
+    ``udpbcast:BCAST:PORT`` broadcasts until a peer answers, ``tcp:HOST:PORT`` (also ``tcpout:``)
+    connects, ``tcpin:HOST:PORT`` listens for one client, ``mcast:[GROUP:]PORT`` joins a multicast group
+    (pymavlink's default 239.255.145.50:14550); anything else is a serial device, optionally with the
+    baud rate: ``/dev/ttyACM0,921600`` or ``/dev/ttyACM0:921600`` (``serial:`` prefix allowed). Raises
+    `LinkError` with a one-line reason.
     """
     conn = connection.strip()
     if not conn:
         raise LinkError("empty connection string (expected e.g. udpin:127.0.0.1:14540 or /dev/ttyUSB0)")
-    scheme, sep, rest = conn.partition(":")
-    scheme = scheme.lower()
     try:
-        if sep and scheme in ("udpin", "udp"):
-            host, port = _host_port(rest, conn)
-            return UdpTransport(host, port, listen=True, description=f"udpin {host}:{port}")
-        if sep and scheme == "udpout":
-            host, port = _host_port(rest, conn)
-            return UdpTransport(host, port, listen=False, description=f"udpout {host}:{port}")
-        if sep and scheme == "tcp":
-            host, port = _host_port(rest, conn)
-            return TcpTransport(host, port, description=f"tcp {host}:{port}")
-        if sep and scheme == "tcpin":
-            host, port = _host_port(rest, conn)
-            return TcpServerTransport(host, port, description=f"tcpin {host}:{port}")
+        parsed = _parse_network(conn)
+        if parsed is not None:
+            scheme, host, port = parsed
+            if scheme in ("udpin", "udp"):
+                return UdpTransport(host, port, listen=True, description=f"udpin {host}:{port}")
+            if scheme == "udpout":
+                return UdpTransport(host, port, listen=False, description=f"udpout {host}:{port}")
+            if scheme == "udpbcast":
+                return UdpTransport(host, port, listen=False, broadcast=True,
+                                    description=f"udpbcast {host}:{port}")
+            if scheme in ("tcp", "tcpout"):
+                return TcpTransport(host, port, description=f"tcp {host}:{port}")
+            if scheme == "tcpin":
+                return TcpServerTransport(host, port, description=f"tcpin {host}:{port}")
+            return McastTransport(host, port, description=f"mcast {host}:{port}")
     except LinkError:
         raise
     except OSError as exc:
         raise LinkError(f"{conn}: {exc.strerror or exc}") from exc
-    if sep and scheme in ("udpbcast", "mcast", "tcpout"):
-        raise LinkError(f"{conn}: connection type {scheme!r} is not supported (use udpin, udpout, tcp, "
-                        "tcpin or a serial device)")
-    device = rest if scheme == "serial" and sep else conn
+    scheme, sep, rest = conn.partition(":")
+    device = rest if scheme.lower() == "serial" and sep else conn
     dev_baud = baud
     m = re.match(r"^(?P<dev>.+?)[,:](?P<baud>\d+)$", device)
     if m and not os.path.exists(device):
         device, dev_baud = m.group("dev"), int(m.group("baud"))
     if not os.path.exists(device):
         raise LinkError(f"serial device {device} not found (connection {conn!r}; expected a serial "
-                        "device or udpin:/udpout:/tcp:HOST:PORT)")
+                        "device or udpin:/udpout:/udpbcast:/tcp:/tcpin:HOST:PORT, mcast:[GROUP:]PORT)")
     try:
         return SerialTransport(device, dev_baud, description=f"serial {device} at {dev_baud} baud")
     except ImportError as exc:
@@ -503,7 +624,11 @@ def open_transport(connection: str, baud: int = 115200) -> Transport:
 
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC; signing time unit = 10 µs
 # messages whose unsigned or wrongly signed copies are never acted upon
-SIGNED_ONLY_IDS = frozenset({75, 76, 282, 284, 287, 288})
+SIGNED_ONLY_IDS = frozenset({
+    mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+    mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_ATTITUDE, mavlink.MAVLINK_MSG_ID_GIMBAL_DEVICE_SET_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_PITCHYAW, mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_MANUAL_CONTROL,
+})
 
 
 def signing_time_now() -> int:
@@ -615,24 +740,81 @@ class Signing:
 
 
 class TlogWriter:
-    """A .tlog: each frame preceded by its time as 8-byte big-endian µs since the Unix epoch."""
+    """Per-session .tlog files in a log directory: each frame preceded by its time as 8-byte big-endian
+    µs since the Unix epoch (pymavlink's ``mavlogfile``; QGroundControl, MAVExplorer and mavlogdump read
+    it). A session's file is named by its start time, as QGroundControl and MAVProxy do
+    (``2026-12-16_14-03-07.tlog``); past `max_bytes` the log continues in a new file named by the time
+    of the switch. Each frame is written whole in one call, so a log closed at any frame boundary reads
+    to its last frame. A message sent on several links is logged once (the first link's frame)."""
 
-    def __init__(self, path: str, clock: Clock) -> None:
-        try:
-            self._f = open(path, "ab")  # noqa: SIM115 - closed in close()
-        except OSError as exc:
-            raise LinkError(f"tlog {path}: {exc.strerror or exc}") from exc
-        self.path = path
+    def __init__(self, directory: str, clock: Clock, max_bytes: int = 64 << 20) -> None:
+        self.directory = directory
+        self.max_bytes = max_bytes
         self._clock = clock
         self._epoch0 = time.time() - clock.now_s()  # wall time at clock zero: stamps follow the clock
         self._pack = struct.Struct(">Q").pack
         self._last_flush = clock.now_s()
+        self._last_sent: tuple[Any, Any, float] | None = None
         self.frames = 0
+        self.files: list[str] = []
+        self._size = 0
+        self._f = self._open_next()
+
+    @classmethod
+    def from_config(cls, link_cfg: dict[str, Any], clock: Clock) -> TlogWriter | None:
+        """The writer the ``link`` section asks for (``tlog_dir``, ``tlog_max_mb``), or None."""
+        directory = link_cfg.get("tlog_dir")
+        if not directory:
+            return None
+        return cls(directory, clock, int(float(link_cfg.get("tlog_max_mb", 64)) * (1 << 20)))
+
+    @property
+    def path(self) -> str:
+        """The file being written."""
+        return self.files[-1]
+
+    def _open_next(self) -> Any:
+        stamp = time.strftime("%Y-%m-%d_%H-%M-%S", time.localtime(self._epoch0 + self._clock.now_s()))
+        base = os.path.join(self.directory, stamp)
+        path, n = base + ".tlog", 1
+        while os.path.exists(path) or path in self.files:
+            path, n = f"{base}_{n}.tlog", n + 1
+        try:
+            f = open(path, "xb")  # noqa: SIM115 - closed in close() or at rotation
+        except OSError as exc:
+            raise LinkError(f"tlog {path} (link.tlog_dir): {exc.strerror or exc}") from exc
+        self.files.append(path)
+        self._size = 0
+        return f
 
     def write(self, frame: bytes | bytearray) -> None:
-        self._f.write(self._pack(int((self._epoch0 + self._clock.now_s()) * 1e6)))
-        self._f.write(frame)
+        record = self._pack(int((self._epoch0 + self._clock.now_s()) * 1e6)) + frame
+        if self._size + len(record) > self.max_bytes and self._size:
+            self._rotate()
+        self._f.write(record)
+        self._size += len(record)
         self.frames += 1
+
+    def write_sent(self, msg: Any, frame: bytes | bytearray, link: Any) -> None:
+        """An outgoing frame. The same message object routed to several links in one pass is logged
+        once; the same object sent again on the same link (a resend) is logged again."""
+        now = self._clock.now_s()
+        last = self._last_sent
+        if last is not None and last[0] is msg and last[1] is not link and now - last[2] < 0.005:
+            return
+        self._last_sent = (msg, link, now)
+        self.write(frame)
+
+    def _rotate(self) -> None:
+        try:
+            nxt = self._open_next()
+        except LinkError as exc:
+            log.warning("%s; logging continues in %s", exc, self.path)
+            self._size = 0
+            return
+        with contextlib.suppress(OSError):
+            self._f.close()
+        self._f = nxt
 
     def tick(self) -> None:
         now = self._clock.now_s()
@@ -648,39 +830,6 @@ class TlogWriter:
 # ---------------------------------------------------------------- the link
 
 
-@dataclass
-class _AttitudeSample:
-    t_s: float
-    received_s: float
-    q: tuple[float, float, float, float]
-    rates: tuple[float, float, float]
-    heading_rate: float
-    source: str
-
-
-class _TimeAligner:
-    """Maps the sender's boot time onto our clock: offset = the smallest (arrival − sent) seen,
-    allowed to drift up slowly (clock rate differences), reset when the sender reboots."""
-
-    DRIFT = 1e-3  # s of offset growth allowed per s
-
-    def __init__(self) -> None:
-        self.offset: float | None = None
-        self._last_sender = -1.0
-        self._last_now = 0.0
-
-    def align(self, sender_s: float, now_s: float) -> float:
-        sample = now_s - sender_s
-        if self.offset is None or sender_s < self._last_sender - 1.0:
-            self.offset = sample
-        else:
-            grown = self.offset + self.DRIFT * max(0.0, now_s - self._last_now)
-            self.offset = sample if sample < grown else grown
-        self._last_sender = sender_s
-        self._last_now = now_s
-        return min(sender_s + self.offset, now_s)
-
-
 _FRAME_START = re.compile(b"[\xfd\xfe]")
 _UNKNOWN = mavlink.MAVLink_unknown
 _EMPTY: tuple[()] = ()
@@ -693,8 +842,7 @@ class Link:
                  source_component: int = MAV_COMP_ID_GIMBAL, name: str = "autopilot", *,
                  identity: Identity | None = None, signing: Signing | None = None,
                  tlog: TlogWriter | None = None, config: dict[str, Any] | None = None,
-                 heartbeat: bool = True, mav_type: int = mavlink.MAV_TYPE_GIMBAL,
-                 request_autopilot_state: bool | None = None) -> None:
+                 heartbeat: bool = True, mav_type: int = mavlink.MAV_TYPE_GIMBAL) -> None:
         from mavgimbal.schema import defaults
 
         cfg = defaults(CONFIG)
@@ -710,9 +858,7 @@ class Link:
         self.heartbeat_enabled = heartbeat
         self.mav_type = mav_type
         self.system_status = mavlink.MAV_STATE_ACTIVE
-        self.autopilot_compid = int(cfg["autopilot_component_id"])
-        self.request_autopilot_state = (name == "autopilot") if request_autopilot_state is None \
-            else request_autopilot_state
+        self.heartbeat_period_s = 1.0 / float(cfg["heartbeat_hz"])
 
         self._tx = mavlink.MAVLink(None, self.identity.effective_system_id, self.identity.component_id)
         self._rx = mavlink.MAVLink(None)
@@ -727,8 +873,8 @@ class Link:
             "bad_crc": 0, "junk_bytes": 0, "unknown_msgid": 0, "mavlink1_frames": 0,
             "not_for_us": 0, "own_echo": 0, "unsigned_rejected": 0, "bad_signature_rejected": 0,
             "signed_ok": 0, "held_no_sysid": 0, "send_errors": 0, "read_errors": 0, "link_lost": 0,
-            "reconnects": 0, "transport_reopened": 0, "autopilot_state_requests": 0, "attitude_requests": 0,
-            "encode_errors": 0, "handler_errors": 0,
+            "reconnects": 0, "transport_reopened": 0,
+            "encode_errors": 0, "handler_errors": 0, "untrusted_refused": 0,
         }
         self._polled = False
         self._next_heartbeat = 0.0
@@ -737,18 +883,7 @@ class Link:
         self.transport_ok = True
         self._next_reopen = 0.0
         self._sysid_deadline = self._t0 + float(cfg["sysid_wait_s"])
-        # autopilot state
-        self._autopilot_hb_s: float | None = None
-        self._att286: _AttitudeSample | None = None
-        self._att_fallback: _AttitudeSample | None = None
-        self._att_rates: tuple[float, tuple[float, float, float]] | None = None
-        self._aligner286 = _TimeAligner()
-        self._aligner30 = _TimeAligner()
-        self._next_request_s: float | None = None
-        self.autopilot_state_ack: int | None = None  # MAV_RESULT of our last SET_MESSAGE_INTERVAL
         self._v1_warned = False
-        self._cs: CarrierState | None = None
-        self._cs_sample: _AttitudeSample | None = None
 
     # ------------------------------------------------------------ identity
 
@@ -770,8 +905,7 @@ class Link:
         if ident.known:
             return True
         if now >= self._sysid_deadline:
-            ident.system_id = 1
-            ident.fallback = True
+            ident.fall_back()
             log.warning("%s: no autopilot HEARTBEAT within %.1f s: using system id 1", self.name,
                         self.cfg["sysid_wait_s"])
             return True
@@ -905,96 +1039,16 @@ class Link:
                 c["reconnects"] += 1
                 log.info("%s: link back (%s)", self.name, self.transport.description)
         c["received"] += 1
-        mid = msg.get_msgId()
         # target filtering (§14 A7)
         tsys = getattr(msg, "target_system", 0)
-        if tsys and tsys != ident.effective_system_id and ident.known:
+        if tsys and not ident.addresses_us(tsys, now):
             c["not_for_us"] += 1
             return False
         tcomp = getattr(msg, "target_component", 0)
         if tcomp and tcomp != ident.component_id:
             c["not_for_us"] += 1
             return False
-        if mid == 0:
-            self._on_heartbeat(msg, src_sys, src_comp, now)
-        elif src_comp == self.autopilot_compid and src_sys == ident.effective_system_id:
-            if mid == 286:
-                self._on_286(msg, now)
-            elif mid == 31 or mid == 30:
-                self._on_attitude(msg, now)
-            elif mid == 77 and msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-                self.autopilot_state_ack = msg.result
         return True
-
-    def _on_heartbeat(self, msg: Any, src_sys: int, src_comp: int, now: float) -> None:
-        if src_comp != self.autopilot_compid or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
-            return
-        ident = self.identity
-        if not ident.configured:
-            if ident.learn(src_sys):
-                self._tx.srcSystem = src_sys
-                self._autopilot_hb_s = None
-        if src_sys != ident.effective_system_id:
-            return
-        if self._autopilot_hb_s is None:
-            self._autopilot_hb_s = now
-            self._next_request_s = now + float(self.cfg["request_autopilot_state_after_s"])
-
-    def _on_286(self, msg: Any, now: float) -> None:
-        q = msg.q
-        if not all(math.isfinite(v) for v in q):
-            return
-        t = self._aligner286.align(msg.time_boot_us * 1e-6, now) - msg.q_estimated_delay_us * 1e-6
-        wz = msg.angular_velocity_z
-        rates: tuple[float, float, float] = (NAN, NAN, NAN)
-        if self._att_rates is not None and now - self._att_rates[0] < 0.1:
-            rates = self._att_rates[1]
-        self._att286 = _AttitudeSample(t, now, (q[0], q[1], q[2], q[3]), rates,
-                                       wz if (wz != 0.0 and math.isfinite(wz)) else NAN,
-                                       "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE")
-
-    def _on_attitude(self, msg: Any, now: float) -> None:
-        if msg.get_msgId() == 31:
-            q = (msg.q1, msg.q2, msg.q3, msg.q4)
-            if not all(math.isfinite(v) for v in q):
-                return
-            roll, pitch, _ = quat_to_euler(q)
-            source = "ATTITUDE_QUATERNION"
-        else:
-            roll, pitch, yaw = msg.roll, msg.pitch, msg.yaw
-            if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):
-                return
-            q = euler_to_quat(roll, pitch, yaw)
-            source = "ATTITUDE"
-            if (self._att_fallback is not None and self._att_fallback.source == "ATTITUDE_QUATERNION"
-                    and now - self._att_fallback.received_s < 0.2):
-                # both arrive: keep the quaternion as attitude, take the body rates from here
-                self._att_rates = (now, (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
-                return
-        p, qr, r = msg.rollspeed, msg.pitchspeed, msg.yawspeed
-        self._att_rates = (now, (p, qr, r))
-        cp = math.cos(pitch)
-        heading_rate = (qr * math.sin(roll) + r * math.cos(roll)) / cp if abs(cp) > 1e-3 else NAN
-        t = self._aligner30.align(msg.time_boot_ms * 1e-3, now)
-        self._att_fallback = _AttitudeSample(t, now, q, (p, qr, r), heading_rate, source)
-
-    def carrier_state(self) -> CarrierState | None:
-        """The vehicle attitude from 286 (preferred) or ATTITUDE(_QUATERNION); None if none is fresh."""
-        now = self.clock.now_s()
-        timeout = self.cfg["carrier_timeout_s"]
-        s = self._att286
-        if s is None or now - s.received_s > timeout:
-            s = self._att_fallback
-            if s is None or now - s.received_s > timeout:
-                return None
-        if s is self._cs_sample:  # called every control cycle: one CarrierState per sample
-            return self._cs
-        _, _, heading = quat_to_euler(s.q)
-        self._cs = CarrierState(t_s=s.t_s, received_s=s.received_s, q_earth_body=s.q,
-                                rate_body_rad_s=s.rates, heading_rad=heading,
-                                heading_rate_rad_s=s.heading_rate, source=s.source)
-        self._cs_sample = s
-        return self._cs
 
     # ------------------------------------------------------------ send
 
@@ -1037,13 +1091,13 @@ class Link:
         c["sent"] += 1
         c["bytes_sent"] += len(frame)
         if self.tlog is not None:
-            self.tlog.write(frame)
+            self.tlog.write_sent(msg, frame, self)
         return True
 
     # ------------------------------------------------------------ periodic duties
 
     def tick(self, system_status: int | None = None) -> None:
-        """HEARTBEAT at 1 Hz, the autopilot-state request, link-loss detection, transport re-open."""
+        """HEARTBEAT at ``heartbeat_hz``, link-loss detection, transport re-open, signing and .tlog upkeep."""
         now = self.clock.now_s()
         if system_status is not None:
             self.system_status = system_status
@@ -1056,8 +1110,6 @@ class Link:
                 now - self._last_rx_s > self.cfg["link_timeout_s"]:
             self.connected = False
             self.counters["link_lost"] += 1
-            self._autopilot_hb_s = None
-            self._next_request_s = None
             log.warning("%s: link lost (nothing valid for %.1f s on %s)", self.name,
                         self.cfg["link_timeout_s"], self.transport.description)
             if isinstance(self.transport, (SerialTransport, TcpTransport)):
@@ -1065,13 +1117,11 @@ class Link:
                 return
         if self.heartbeat_enabled and self._polled and now >= self._next_heartbeat:
             if self.identity.known or now >= self._sysid_deadline:
-                self._next_heartbeat = max(self._next_heartbeat + 1.0, now + 0.5) \
-                    if self._next_heartbeat else now + 1.0
+                period = self.heartbeat_period_s
+                self._next_heartbeat = max(self._next_heartbeat + period, now + 0.5 * period) \
+                    if self._next_heartbeat else now + period
                 self.send(mavlink.MAVLink_heartbeat_message(
                     self.mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, self.system_status, 3))
-        if self.request_autopilot_state and self._next_request_s is not None and \
-                now >= self._next_request_s:
-            self._request_autopilot_state(now)
         if self.signing is not None:
             self.signing.tick()
         if self.tlog is not None:
@@ -1080,24 +1130,6 @@ class Link:
             if self.counters["received"] == 0:
                 self._v1_warned = True
                 log.error("%s: %s", self.name, self.problems()[0])
-
-    def _request_autopilot_state(self, now: float) -> None:
-        """Ask for what does not arrive: 286 for the attitude, and ATTITUDE for the body rates the
-        feedforward needs (286 carries only the z rate; ArduPilot sends no ATTITUDE on a new port)."""
-        sysid = self.identity.effective_system_id
-        s = self._att286
-        if s is None or now - s.received_s >= 1.0:
-            self.counters["autopilot_state_requests"] += 1
-            self.send(mavlink.MAVLink_command_long_message(
-                sysid, self.autopilot_compid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                286, float(self.cfg["autopilot_state_interval_us"]), 0, 0, 0, 0, 0))
-        rates = self._att_rates
-        if rates is None or now - rates[0] >= 1.0:
-            self.counters["attitude_requests"] += 1
-            self.send(mavlink.MAVLink_command_long_message(
-                sysid, self.autopilot_compid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                mavlink.MAVLINK_MSG_ID_ATTITUDE, float(self.cfg["autopilot_state_interval_us"]), 0, 0, 0, 0, 0))
-        self._next_request_s = now + float(self.cfg["request_repeat_s"])
 
     def _transport_failed(self, exc: BaseException, quiet: bool = False) -> None:
         self.counters["read_errors"] += 1
@@ -1108,8 +1140,6 @@ class Link:
         if self.connected:
             self.connected = False
             self.counters["link_lost"] += 1
-            self._autopilot_hb_s = None
-            self._next_request_s = None
         with contextlib.suppress(Exception):
             self.transport.close()
         self._buf = bytearray()
@@ -1134,10 +1164,6 @@ class Link:
         out["system_id"] = self.identity.effective_system_id
         out["system_id_known"] = self.identity.known
         out["system_id_fallback"] = self.identity.fallback
-        out["autopilot_state_source"] = None
-        cs = self.carrier_state()
-        if cs is not None:
-            out["autopilot_state_source"] = cs.source
         return out
 
     def problems(self) -> list[str]:
@@ -1188,6 +1214,6 @@ def make_links(cfg: dict[str, Any], clock: Clock, transports: dict[str, Transpor
     """One `Link` per transport, all with the ``link`` section's settings and sharing one identity,
     signing state and .tlog."""
     signing = Signing.from_config(cfg.get("signing") or {})
-    tlog = TlogWriter(cfg["tlog"], clock) if cfg.get("tlog") else None
+    tlog = TlogWriter.from_config(cfg, clock)
     return {name: Link(transport, clock, name=name, identity=identity, signing=signing, tlog=tlog, config=cfg)
             for name, transport in transports.items()}
