@@ -17,8 +17,17 @@ from typing import Any
 
 from mavgimbal.clock import Clock
 from mavgimbal.imu_adis import fault_failure_flags
+from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.motors import MotorCommand, MotorOutput, MotorState
-from mavgimbal.types import GimbalDeviceError, GimbalState, ImuFault, ImuFaultKind, ImuSample
+from mavgimbal.types import (
+    GimbalDeviceError,
+    GimbalState,
+    ImuFault,
+    ImuFaultKind,
+    ImuSample,
+    VehiclePosition,
+    VehicleState,
+)
 
 log = logging.getLogger("mavgimbal.app")
 
@@ -31,6 +40,9 @@ STATE_PERIOD_S = 0.01
 # The links are serviced on every n-th cycle (410 Hz at 819.2 Hz): MAVLink's fastest traffic is 50 Hz,
 # so 2.4 ms of added latency at most, for a few µs saved on every other control cycle.
 LINK_SERVICE_DIVISOR = 2
+# A vehicle position older than this is unknown (ROI needs a current one).
+POSITION_TIMEOUT_S = 2.0
+GLOBAL_POSITION_INT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 
 
 class GimbalApp:
@@ -51,18 +63,23 @@ class GimbalApp:
         self._state: GimbalState | None = None
         self._next_state_s = 0.0
         self._system_id: int | None = None
+        self._position: VehiclePosition | None = None
 
     def _route(self, outgoing: list[Any]) -> None:
         for out in outgoing:
             if out.link_name is None:
-                for link in self.links.values():
-                    link.send(out.msg)
+                for name, link in self.links.items():
+                    if name not in out.exclude:
+                        link.send(out.msg)
             elif out.link_name in self.links:
                 self.links[out.link_name].send(out.msg)
 
     def _service_links(self, now_s: float) -> None:
+        self.protocol.set_vehicle(self._vehicle_state(now_s))
         for name, link in self.links.items():
             for msg in link.poll():
+                if name == self.autopilot_link and msg.get_msgId() == GLOBAL_POSITION_INT:
+                    self._on_position(msg, now_s, link)
                 self._route(self.protocol.handle(msg, now_s, name))
             link.tick(getattr(self.protocol, "system_status", None))  # HEARTBEAT.system_status
         ap = self.links.get(self.autopilot_link)
@@ -70,12 +87,27 @@ class GimbalApp:
             # every link and the protocol speak as the system the autopilot belongs to, and motor
             # commands that go through the autopilot (servo outputs) are addressed to it
             self._system_id = ap.system_id
-            self.protocol.own_system = ap.system_id
             if hasattr(self.motors, "target_system"):
                 self.motors.target_system = ap.system_id
             for link in self.links.values():
                 if link is not ap and hasattr(link, "set_system_id"):
                     link.set_system_id(ap.system_id)
+
+    def _on_position(self, msg: Any, now_s: float, link: Any) -> None:
+        """GLOBAL_POSITION_INT from the autopilot (compid 1 of our system): the vehicle's position."""
+        if msg.get_srcComponent() != 1 or (link.system_id_known and msg.get_srcSystem() != link.system_id):
+            return
+        self._position = VehiclePosition(now_s, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                                         (msg.alt - msg.relative_alt) * 1e-3)
+
+    def _vehicle_state(self, now_s: float) -> VehicleState:
+        ap = self.links.get(self.autopilot_link)
+        pos = self._position
+        if pos is not None and now_s - pos.t_s > POSITION_TIMEOUT_S:
+            pos = None
+        known = ap is not None and ap.system_id_known
+        return VehicleState(now_s, ap.system_id if known else 0, 1 if known else 0, self.autopilot_link,
+                            self.carrier_state(), pos)
 
     def carrier_state(self) -> Any:
         ap = self.links.get(self.autopilot_link)

@@ -24,13 +24,21 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
-from mavgimbal import __version__
-from mavgimbal.link import euler_to_quat, quat_to_euler
+from mavgimbal import __version__, setpoints
 from mavgimbal.mavlink_dialect import mavlink
+from mavgimbal.rotations import euler_to_quat, quat_to_euler
 from mavgimbal.schema import Key, Section, defaults
-from mavgimbal.types import GimbalDeviceError, GimbalSetpoint, GimbalState, SetpointMode, YawFrame
+from mavgimbal.setpoints import ShaperParams
+from mavgimbal.types import (
+    GimbalDeviceError,
+    GimbalSetpoint,
+    GimbalState,
+    SetpointMode,
+    VehicleState,
+    YawFrame,
+)
 
 log = logging.getLogger("mavgimbal.protocol")
 
@@ -66,8 +74,6 @@ CONFIG: Section = {
                           "changes it at run time)", float, min=1.0, max=50.0),
     "manager_status_rate_hz": Key(5.0, "default rate of GIMBAL_MANAGER_STATUS (modes A and C)", float,
                                   min=0.2, max=50.0),
-    "stream_timeout_s": Key(1.0, "rates from streamed setpoints (282/287/288/284) stop after this "
-                            "long without a refresh", min=0.1, max=10.0),
     "no_manager_timeout_s": Key(5.0, "mode B: report NO_MANAGER after this long without 284",
                                 min=0.5, max=60.0),
     "manager_system_id": Key(0, "mode B: system id of the manager (0 = our own)", min=0, max=255),
@@ -79,45 +85,57 @@ CONFIG: Section = {
     "minus2_releases": Key(None, "CONFIGURE -2 from the current primary releases control (PX4's "
                            "MNT_MODE_OUT=3 client does that); null = only in mode C", kind=bool,
                            nullable=True),
-    "vehicle_position_timeout_s": Key(2.0, "GLOBAL_POSITION_INT older than this is unknown (ROI)",
-                                      min=0.1, max=60.0),
 }
-
-
-# Mechanical limits and the fastest rate belong to the stabilizer's config section; the app passes them
-# in (`from_config(..., stabilizer_cfg)`), these are the defaults for a protocol made on its own.
-LIMIT_DEFAULTS: dict[str, float] = {"pitch_min_deg": -90.0, "pitch_max_deg": 30.0, "yaw_min_deg": -170.0,
-                                    "yaw_max_deg": 170.0, "max_rate_dps": 90.0}
 
 
 @dataclass(frozen=True, slots=True)
 class Outgoing:
-    """A message to send: on the named link (a reply) or, with ``link_name=None``, on every link."""
+    """A message to send: on the named link (a reply) or, with ``link_name=None``, on every link except
+    those in `exclude` (links that asked for their own rate of this stream)."""
 
     msg: Any
     link_name: str | None = None
+    exclude: frozenset[str] = frozenset()
 
 
-# ---------------------------------------------------------------- flag names
+class IdentityView(Protocol):
+    """Who we are on MAVLink: the one identity the links share (system id 0 while unknown)."""
 
-GMF_RETRACT = 1
-GMF_NEUTRAL = 2
-GMF_ROLL_LOCK = 4
-GMF_PITCH_LOCK = 8
-GMF_YAW_LOCK = 16
-GMF_YAW_IN_VEHICLE_FRAME = 32
-GMF_YAW_IN_EARTH_FRAME = 64
-GMF_ACCEPTS_YAW_IN_EARTH_FRAME = 128
+    @property
+    def system_id(self) -> int: ...
 
-CAP_HAS_RETRACT = 1
-CAP_HAS_NEUTRAL = 2
-CAP_HAS_PITCH_AXIS = 32
-CAP_HAS_PITCH_LOCK = 128
-CAP_HAS_YAW_AXIS = 256
-CAP_HAS_YAW_FOLLOW = 512
-CAP_HAS_YAW_LOCK = 1024
-CAP_SUPPORTS_YAW_IN_EARTH_FRAME = 4096
-CAP_CAN_POINT_LOCATION_GLOBAL = 131072
+    @property
+    def component_id(self) -> int: ...
+
+
+@dataclass(frozen=True, slots=True)
+class FixedIdentity:
+    """An identity that does not change (a protocol made on its own, tests)."""
+
+    system_id: int = 0
+    component_id: int = mavlink.MAV_COMP_ID_GIMBAL
+
+
+# ---------------------------------------------------------------- flag names (pymavlink's enums)
+
+GMF_RETRACT = mavlink.GIMBAL_MANAGER_FLAGS_RETRACT
+GMF_NEUTRAL = mavlink.GIMBAL_MANAGER_FLAGS_NEUTRAL
+GMF_ROLL_LOCK = mavlink.GIMBAL_MANAGER_FLAGS_ROLL_LOCK
+GMF_PITCH_LOCK = mavlink.GIMBAL_MANAGER_FLAGS_PITCH_LOCK
+GMF_YAW_LOCK = mavlink.GIMBAL_MANAGER_FLAGS_YAW_LOCK
+GMF_YAW_IN_VEHICLE_FRAME = mavlink.GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME
+GMF_YAW_IN_EARTH_FRAME = mavlink.GIMBAL_MANAGER_FLAGS_YAW_IN_EARTH_FRAME
+GMF_ACCEPTS_YAW_IN_EARTH_FRAME = mavlink.GIMBAL_MANAGER_FLAGS_ACCEPTS_YAW_IN_EARTH_FRAME
+
+CAP_HAS_RETRACT = mavlink.GIMBAL_DEVICE_CAP_FLAGS_HAS_RETRACT
+CAP_HAS_NEUTRAL = mavlink.GIMBAL_DEVICE_CAP_FLAGS_HAS_NEUTRAL
+CAP_HAS_PITCH_AXIS = mavlink.GIMBAL_DEVICE_CAP_FLAGS_HAS_PITCH_AXIS
+CAP_HAS_PITCH_LOCK = mavlink.GIMBAL_DEVICE_CAP_FLAGS_HAS_PITCH_LOCK
+CAP_HAS_YAW_AXIS = mavlink.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_AXIS
+CAP_HAS_YAW_FOLLOW = mavlink.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_FOLLOW
+CAP_HAS_YAW_LOCK = mavlink.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_LOCK
+CAP_SUPPORTS_YAW_IN_EARTH_FRAME = mavlink.GIMBAL_DEVICE_CAP_FLAGS_SUPPORTS_YAW_IN_EARTH_FRAME
+CAP_CAN_POINT_LOCATION_GLOBAL = mavlink.GIMBAL_MANAGER_CAP_FLAGS_CAN_POINT_LOCATION_GLOBAL
 
 R_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 R_TEMP_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -125,13 +143,25 @@ R_DENIED = mavlink.MAV_RESULT_DENIED
 R_UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 R_FAILED = mavlink.MAV_RESULT_FAILED
 
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_GET_MESSAGE_INTERVAL = 510
-MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
-MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE = 1001
-MAV_CMD_DO_SET_ROI_LOCATION = 195
-MAV_CMD_DO_SET_ROI_NONE = 197
+# message ids
+ID_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+ID_COMMAND_INT = mavlink.MAVLINK_MSG_ID_COMMAND_INT
+ID_COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
+ID_MANAGER_INFORMATION = mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION
+ID_MANAGER_STATUS = mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS
+ID_MANAGER_SET_ATTITUDE = mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_ATTITUDE
+ID_DEVICE_INFORMATION = mavlink.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION
+ID_DEVICE_SET_ATTITUDE = mavlink.MAVLINK_MSG_ID_GIMBAL_DEVICE_SET_ATTITUDE
+ID_DEVICE_ATTITUDE_STATUS = mavlink.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS
+ID_MANAGER_SET_PITCHYAW = mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_PITCHYAW
+ID_MANAGER_SET_MANUAL_CONTROL = mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_MANUAL_CONTROL
+STREAMED_SETPOINT_IDS = (ID_MANAGER_SET_ATTITUDE, ID_MANAGER_SET_PITCHYAW, ID_MANAGER_SET_MANUAL_CONTROL)
+
+# SET_MESSAGE_INTERVAL bounds: the fastest stream we run (50 Hz) and the slowest interval accepted
+# (100 s; beyond that a request is more likely a unit error than a wish, and MESSAGE_INTERVAL.interval_us
+# is an int32)
+MIN_INTERVAL_US = 20000
+MAX_INTERVAL_US = 100_000_000
 
 EARTH_RADIUS_M = 6378137.0
 
@@ -147,12 +177,9 @@ def yaw_frame_from_flags(flags: int) -> YawFrame:
     return YawFrame.EARTH if flags & GMF_YAW_LOCK else YawFrame.VEHICLE
 
 
-def wrap_pi(a: float) -> float:
-    """Wrap to (-pi, pi]."""
-    a = math.fmod(a + math.pi, TWO_PI)
-    if a <= 0.0:
-        a += TWO_PI
-    return a - math.pi
+def _possible_controller(ids: tuple[int, int]) -> bool:
+    """(0, 0) is "no one"; otherwise both ids must be those a sender can have (1-255)."""
+    return ids == (0, 0) or (1 <= ids[0] <= 255 and 1 <= ids[1] <= 255)
 
 
 def _f(x: float | None) -> float:
@@ -181,39 +208,48 @@ class _Request:
 
 
 class GimbalProtocol:
-    """The Gimbal Protocol v2 state machine for one gimbal component. No I/O; time comes in."""
+    """The Gimbal Protocol v2 state machine for one gimbal component. No I/O; time comes in.
+
+    It passes on what was *requested* (`setpoint`: angles and rates as asked, not clamped); limits,
+    slew rates, rate expiry and the AT_*_LIMIT flags are the setpoint shaper's (`setpoints`), and the
+    flags reported in 285 are those of the `GimbalState` handed to `tick`.
+    """
 
     def __init__(self, mode: ProtocolMode | str = ProtocolMode.STANDALONE, own_system: int = 0,
-                 own_component: int = 154, config: dict[str, Any] | None = None,
-                 **overrides: Any) -> None:
+                 own_component: int = mavlink.MAV_COMP_ID_GIMBAL, config: dict[str, Any] | None = None,
+                 *, identity: IdentityView | None = None, **overrides: Any) -> None:
+        """`config`/`overrides`: keys of `CONFIG`, and of `setpoints.CONFIG` for the limits advertised
+        and used to scale GIMBAL_MANAGER_SET_MANUAL_CONTROL. `identity` (shared with the links) replaces
+        `own_system`/`own_component`."""
         cfg = defaults(CONFIG)
-        cfg.update(LIMIT_DEFAULTS)
-        if config:
-            cfg.update({k: v for k, v in config.items() if k in cfg})
-        cfg.update(overrides)
+        lim = defaults(setpoints.CONFIG)
+        for src in (config or {}), overrides:
+            for k, v in src.items():
+                if k in cfg:
+                    cfg[k] = v
+                elif k in lim:
+                    lim[k] = v
+                elif src is overrides:
+                    raise TypeError(f"unknown protocol setting {k!r}")
         if isinstance(mode, str):
             mode = ProtocolMode(mode)
         self.cfg = cfg
         self.mode = mode
         self.is_manager = mode is not ProtocolMode.DEVICE
-        self.own_system = own_system
-        self.own_component = own_component
+        self.identity: IdentityView = identity if identity is not None else \
+            FixedIdentity(own_system, own_component)
+        own_component = self.identity.component_id
         if not 7 <= own_component <= 255:
             raise ValueError(f"component id {own_component} not allowed (7-255)")
+        self.limits = ShaperParams.from_config(lim, "stabilizer")
         small = cfg["device_id_encoding"] == "small_id"
         self.advertised_id = int(cfg["small_device_id"]) if small else own_component
         self.device_msg_id = int(cfg["small_device_id"]) if (small and self.is_manager) else 0
-        self.pitch_min = cfg["pitch_min_deg"] * DEG
-        self.pitch_max = cfg["pitch_max_deg"] * DEG
-        self.yaw_min = cfg["yaw_min_deg"] * DEG
-        self.yaw_max = cfg["yaw_max_deg"] * DEG
-        self.max_rate = cfg["max_rate_dps"] * DEG
         self.has_retract = bool(cfg["has_retract"])
         self.earth_yaw = bool(cfg["earth_frame_yaw"])
         self.roi_enabled = bool(cfg["roi"]) and self.is_manager
         m2 = cfg["minus2_releases"]
         self.minus2_releases = (mode is ProtocolMode.MANAGER_WITH_PX4_CLIENT) if m2 is None else bool(m2)
-        self.stream_timeout = float(cfg["stream_timeout_s"])
 
         caps = (CAP_HAS_NEUTRAL | CAP_HAS_PITCH_AXIS | CAP_HAS_PITCH_LOCK | CAP_HAS_YAW_AXIS
                 | CAP_HAS_YAW_FOLLOW)
@@ -229,23 +265,20 @@ class GimbalProtocol:
         self.secondary: tuple[int, int] = (0, 0)
         # setpoint
         self._sp = GimbalSetpoint(mode=SetpointMode.NEUTRAL, pitch_rad=0.0, yaw_rad=0.0)
-        self._req_pitch: float | None = None  # the requested (unclamped) angles of the setpoint
-        self._req_yaw: float | None = None
-        self._rate_deadline: float | None = None  # streamed rates stop at this time
         self._manual_sp: GimbalSetpoint | None = None  # what ROI_NONE returns to
         self._roi: tuple[float, float, float, bool] | None = None  # lat, lon, alt, alt relative to home
         self._next_roi_update = 0.0
-        self._vpos: tuple[float, float, float, float, float] | None = None  # t, lat, lon, amsl, home
-        # streams
-        self.default_interval = {285: int(round(1e6 / cfg["status_rate_hz"]))}
+        self._vehicle: VehicleState | None = None
+        # streams: the configured intervals, and per link the ones that link asked for
+        self.default_interval = {ID_DEVICE_ATTITUDE_STATUS: int(round(1e6 / cfg["status_rate_hz"]))}
         if self.is_manager:
-            self.default_interval[281] = int(round(1e6 / cfg["manager_status_rate_hz"]))
-        self.interval_us = dict(self.default_interval)
-        self._due: dict[int, float | None] = {k: None for k in self.interval_us}
+            self.default_interval[ID_MANAGER_STATUS] = int(round(1e6 / cfg["manager_status_rate_hz"]))
+        self._link_interval: dict[str | None, dict[int, int]] = {None: dict(self.default_interval)}
+        self._due: dict[tuple[str | None, int], float | None] = {}
+        self._cmd_link: str | None = None  # the link of the command being handled
         self._last_281_flags: int | None = None
         self._last_state: GimbalState | None = None
         self._heading_known = False
-        self._clamp_flags = 0
         # mode B
         self._last_284_s: float | None = None
         self._t_start: float | None = None
@@ -258,23 +291,55 @@ class GimbalProtocol:
             "second_manager_warnings": 0,
         }
         self._commands: dict[int, Callable[..., tuple[int | None, list[Any]]]] = {
-            MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
-            MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
-            MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
         }
         if self.is_manager:
-            self._commands[MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW] = self._cmd_pitchyaw
-            self._commands[MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE] = self._cmd_configure
+            self._commands[mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW] = self._cmd_pitchyaw
+            self._commands[mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE] = self._cmd_configure
             if self.roi_enabled:
-                self._commands[MAV_CMD_DO_SET_ROI_LOCATION] = self._cmd_roi_location
-                self._commands[MAV_CMD_DO_SET_ROI_NONE] = self._cmd_roi_none
+                self._commands[mavlink.MAV_CMD_DO_SET_ROI_LOCATION] = self._cmd_roi_location
+                self._commands[mavlink.MAV_CMD_DO_SET_ROI_NONE] = self._cmd_roi_none
 
     @classmethod
-    def from_config(cls, cfg: dict[str, Any], own_system: int = 0, own_component: int = 154,
-                    stabilizer_cfg: dict[str, Any] | None = None) -> GimbalProtocol:
-        """From the ``protocol`` config section; limits and max rate from the ``stabilizer`` one."""
-        limits = {k: stabilizer_cfg[k] for k in LIMIT_DEFAULTS if stabilizer_cfg and k in stabilizer_cfg}
-        return cls(ProtocolMode(cfg.get("mode", "standalone")), own_system, own_component, cfg, **limits)
+    def from_config(cls, cfg: dict[str, Any], own_system: int = 0,
+                    own_component: int = mavlink.MAV_COMP_ID_GIMBAL,
+                    stabilizer_cfg: dict[str, Any] | None = None, *,
+                    identity: IdentityView | None = None) -> GimbalProtocol:
+        """From the ``protocol`` config section; the mechanical limits from the ``stabilizer`` one."""
+        limits = {k: v for k, v in (stabilizer_cfg or {}).items() if k in setpoints.CONFIG}
+        return cls(ProtocolMode(cfg.get("mode", "standalone")), own_system, own_component,
+                   {**cfg, **limits}, identity=identity)
+
+    # ------------------------------------------------------------ identity and vehicle
+
+    @property
+    def own_system(self) -> int:
+        """Our system id (0 while unknown: then any target system is taken as ours)."""
+        return self.identity.system_id
+
+    @property
+    def own_component(self) -> int:
+        return self.identity.component_id
+
+    def set_vehicle(self, vehicle: VehicleState) -> None:
+        """The autopilot's latest state (position and heading for ROI, earth-frame yaw; the id of the
+        manager in mode B). Called by the app before each `handle` pass."""
+        self._vehicle = vehicle
+        self._heading_known = vehicle.heading_rad is not None
+
+    @property
+    def interval_us(self) -> dict[int, int]:
+        """The stream intervals of the links that did not ask for their own (µs; -1 = off)."""
+        return dict(self._link_interval[None])
+
+    def interval_for(self, msg_id: int, link_name: str | None) -> int:
+        """The interval of stream `msg_id` on `link_name` (µs; -1 = off)."""
+        own = self._link_interval.get(link_name)
+        if own is not None and msg_id in own:
+            return own[msg_id]
+        return self._link_interval[None][msg_id]
 
     # ------------------------------------------------------------ public state
 
@@ -299,25 +364,21 @@ class GimbalProtocol:
     # ------------------------------------------------------------ input
 
     def handle(self, msg: Any, now_s: float, link_name: str | None = None) -> list[Outgoing]:
+        """One received message; what the gimbal does not use is ignored (no state change)."""
         mid = msg.get_msgId()
-        if mid == 76:
+        if mid == ID_COMMAND_LONG:
             return self._on_command(msg, now_s, link_name, False)
-        if mid == 75:
+        if mid == ID_COMMAND_INT:
             return self._on_command(msg, now_s, link_name, True)
-        if mid == 0:
-            self._on_heartbeat(msg)
-            return []
-        if mid in (282, 287, 288):
+        if mid in STREAMED_SETPOINT_IDS:
             if self.is_manager and self._for_us(msg):
                 self._on_stream(msg, now_s)
             return []
-        if mid == 284:
+        if mid == ID_DEVICE_SET_ATTITUDE:
             if self._for_us(msg):
                 return self._on_device_set_attitude(msg, now_s)
             return []
-        if mid == 33:
-            self._on_global_position(msg, now_s)
-        elif mid == 281 and self.is_manager:
+        if mid == ID_MANAGER_STATUS and self.is_manager:
             if msg.gimbal_device_id == self.own_component and \
                     msg.get_srcComponent() != self.own_component:
                 self._second_manager(now_s, f"component {msg.get_srcSystem()}/{msg.get_srcComponent()}"
@@ -333,11 +394,6 @@ class GimbalProtocol:
             return False
         return True
 
-    def _on_heartbeat(self, msg: Any) -> None:
-        if self.own_system == 0 and msg.get_srcComponent() == 1 and \
-                msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
-            self.own_system = msg.get_srcSystem()
-
     def _second_manager(self, now_s: float, what: str) -> None:
         self.counters["second_manager_warnings"] += 1
         if now_s >= self._warn_next_s:
@@ -347,13 +403,6 @@ class GimbalProtocol:
             self.warnings.append(text)
             del self.warnings[:-20]
             log.warning(text)
-
-    def _on_global_position(self, msg: Any, now_s: float) -> None:
-        if msg.get_srcComponent() != 1 or (self.own_system and msg.get_srcSystem() != self.own_system):
-            return
-        amsl = msg.alt * 1e-3
-        home = amsl - msg.relative_alt * 1e-3
-        self._vpos = (now_s, msg.lat * 1e-7, msg.lon * 1e-7, amsl, home)
 
     # ------------------------------------------------------------ commands
 
@@ -377,6 +426,7 @@ class GimbalProtocol:
                 return []
             self.counters["unsupported"] += 1
             return [self._ack(cmd, R_UNSUPPORTED, src, link)]
+        self._cmd_link = link
         result, extra = handler(params, src, now_s, addressed, msg if is_int else None)
         if result is None:
             return []
@@ -413,13 +463,14 @@ class GimbalProtocol:
         mid = _as_int_param(p[0], 0, 16777215, nan_value=None)
         if mid is None:
             return (R_DENIED if addressed else None), []
-        if mid == 283:
+        if mid == ID_DEVICE_INFORMATION:
             return R_ACCEPTED, [self.device_information(now)]
-        if mid in (280, 281):
+        if mid in (ID_MANAGER_INFORMATION, ID_MANAGER_STATUS):
             if not self.is_manager:
                 return (R_UNSUPPORTED if addressed else None), []
-            return R_ACCEPTED, [self.manager_information(now) if mid == 280 else self.manager_status(now)]
-        if mid == 285:
+            return R_ACCEPTED, [self.manager_information(now) if mid == ID_MANAGER_INFORMATION
+                                else self.manager_status(now)]
+        if mid == ID_DEVICE_ATTITUDE_STATUS:
             if self._last_state is None:
                 return (R_TEMP_REJECTED if addressed else None), []
             return R_ACCEPTED, [self.attitude_status(self._last_state, now)]
@@ -430,27 +481,34 @@ class GimbalProtocol:
         mid = _as_int_param(v, 0, 16777215, nan_value=None)
         if mid is None:
             return None, (R_DENIED if addressed else None)
-        if mid in self.interval_us:
+        if mid in self.default_interval:
             return mid, None
-        if mid == 281 and not self.is_manager:
+        if mid == ID_MANAGER_STATUS and not self.is_manager:
             return None, (R_UNSUPPORTED if addressed else None)
         return None, (R_DENIED if addressed else None)
 
     def _cmd_set_message_interval(self, p: tuple[float, ...], src: tuple[int, int], now: float,
                                   addressed: bool, _int: Any) -> tuple[int | None, list[Any]]:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: the stream's rate on the link the command came in on only
+        (a ground station asking for 1 Hz must not slow the autopilot's stream). −1 off, 0 default,
+        else MIN_INTERVAL_US … MAX_INTERVAL_US (faster requests run at the fastest rate)."""
         mid, res = self._stream_id(p[0], addressed)
         if mid is None:
             return res, []
         iv = p[1]
-        if not math.isfinite(iv) or iv < -1:
+        if not math.isfinite(iv) or iv != math.floor(iv) or (iv < 0 and iv != -1) or iv > MAX_INTERVAL_US:
             self.counters["denied_invalid"] += 1
             return R_DENIED, []
-        if iv == -1:
-            self.interval_us[mid] = -1
-            self._due[mid] = None
+        link = self._cmd_link
+        own = self._link_interval.setdefault(link, {})
+        if iv == 0:
+            if link is None:
+                own[mid] = self.default_interval[mid]
+            else:
+                own.pop(mid, None)  # back to the common schedule
         else:
-            self.interval_us[mid] = self.default_interval[mid] if iv == 0 else max(20000, int(round(iv)))
-            self._due[mid] = now  # (re)start now
+            own[mid] = -1 if iv == -1 else max(MIN_INTERVAL_US, int(iv))
+        self._due[(link, mid)] = now if self.interval_for(mid, link) > 0 else None  # (re)start now
         return R_ACCEPTED, []
 
     def _cmd_get_message_interval(self, p: tuple[float, ...], src: tuple[int, int], now: float,
@@ -458,8 +516,9 @@ class GimbalProtocol:
         mid = _as_int_param(p[0], 0, 65535, nan_value=None)  # MESSAGE_INTERVAL.message_id is uint16
         if mid is None:
             return (R_DENIED if addressed else None), []
-        if mid in self.interval_us:
-            return R_ACCEPTED, [mavlink.MAVLink_message_interval_message(mid, self.interval_us[mid])]
+        if mid in self.default_interval:
+            iv = self.interval_for(mid, self._cmd_link)
+            return R_ACCEPTED, [mavlink.MAVLink_message_interval_message(mid, iv)]
         if not addressed:
             return None, []
         return R_ACCEPTED, [mavlink.MAVLink_message_interval_message(mid, 0)]  # 0 = not available
@@ -484,6 +543,11 @@ class GimbalProtocol:
                     self._apply_field(vals[1], self.primary[1], src[1]))
         sec = (self._apply_field(vals[2], self.secondary[0], src[0]),
                self._apply_field(vals[3], self.secondary[1], src[1]))
+        if not (_possible_controller(prim) and _possible_controller(sec)):
+            # (0, 190) or (42, 0) names no component that could ever send: it would lock every real
+            # sender out of control
+            self.counters["denied_invalid"] += 1
+            return R_DENIED, []
         self.primary, self.secondary = prim, sec
         extra: list[Any] = []
         if (prim, sec) != before:
@@ -523,20 +587,23 @@ class GimbalProtocol:
                        None if math.isnan(yaw) else yaw * DEG,
                        None if math.isnan(prate) else prate * DEG,
                        None if math.isnan(yrate) else yrate * DEG, yaw_frame_from_flags(flags))
-        return self._apply_request(req, now, streamed=False), []
+        return self._apply_request(req, now), []
 
-    def _apply_request(self, req: _Request, now: float, streamed: bool) -> int:
-        """Turn a valid request into the setpoint; returns the MAV_RESULT (streams ignore it)."""
+    def _apply_request(self, req: _Request, now: float) -> int:
+        """Turn a valid request into the setpoint, as asked (the shaper limits it); the MAV_RESULT.
+
+        §14 E 34 for every source: an angle with a rate goes to the angle with the rate as speed limit,
+        a rate without angle is continuous motion, NaN (None) is "not set"."""
         flags = req.flags
         if flags & GMF_RETRACT:
             if not self.has_retract:
                 self.counters["denied_invalid"] += 1
                 return R_DENIED
-            self._set(GimbalSetpoint(mode=SetpointMode.RETRACT, t_s=now), None, None, None)
+            self._set(GimbalSetpoint(mode=SetpointMode.RETRACT, t_s=now))
             return R_ACCEPTED
         if flags & GMF_NEUTRAL:
             self._set(GimbalSetpoint(mode=SetpointMode.NEUTRAL, pitch_rad=0.0, yaw_rad=0.0,
-                                     yaw_frame=YawFrame.VEHICLE, t_s=now), None, None, None)
+                                     yaw_frame=YawFrame.VEHICLE, t_s=now))
             return R_ACCEPTED
         frame = req.frame
         if frame is YawFrame.EARTH and not self.earth_yaw:
@@ -547,33 +614,17 @@ class GimbalProtocol:
         if req.pitch is None and req.yaw is None and req.pitch_rate is None and req.yaw_rate is None:
             self.counters["denied_invalid"] += 1
             return R_DENIED
-        mr = self.max_rate
-        prate = None if req.pitch_rate is None else max(-mr, min(mr, req.pitch_rate))
-        yrate = None if req.yaw_rate is None else max(-mr, min(mr, req.yaw_rate))
         if req.pitch is None and req.yaw is None:
-            sp = GimbalSetpoint(mode=SetpointMode.RATE, pitch_rate_rad_s=prate or 0.0,
-                                yaw_rate_rad_s=yrate or 0.0, yaw_frame=frame, t_s=now)
-            deadline = now + self.stream_timeout if (streamed and (prate or yrate)) else None
-            self._set(sp, None, None, deadline)
+            self._set(GimbalSetpoint(mode=SetpointMode.RATE, pitch_rate_rad_s=req.pitch_rate or 0.0,
+                                     yaw_rate_rad_s=req.yaw_rate or 0.0, yaw_frame=frame, t_s=now))
             return R_ACCEPTED
-        pitch = req.pitch
-        yaw = None if req.yaw is None else wrap_pi(req.yaw)
-        cp = None if pitch is None else max(self.pitch_min, min(self.pitch_max, pitch))
-        cy = yaw
-        if yaw is not None and frame is YawFrame.VEHICLE:
-            cy = max(self.yaw_min, min(self.yaw_max, yaw))
-        lim_p = abs(prate) if prate is not None and abs(prate) > 1e-9 else None
-        lim_y = abs(yrate) if yrate is not None and abs(yrate) > 1e-9 else None
-        sp = GimbalSetpoint(mode=SetpointMode.ANGLE, pitch_rad=cp, yaw_rad=cy, pitch_rate_rad_s=lim_p,
-                            yaw_rate_rad_s=lim_y, yaw_frame=frame, t_s=now)
-        self._set(sp, pitch, yaw, None)
+        self._set(GimbalSetpoint(mode=SetpointMode.ANGLE, pitch_rad=req.pitch, yaw_rad=req.yaw,
+                                 pitch_rate_rad_s=req.pitch_rate, yaw_rate_rad_s=req.yaw_rate,
+                                 yaw_frame=frame, t_s=now))
         return R_ACCEPTED
 
-    def _set(self, sp: GimbalSetpoint, req_pitch: float | None, req_yaw: float | None,
-             rate_deadline: float | None, roi: bool = False) -> None:
+    def _set(self, sp: GimbalSetpoint, roi: bool = False) -> None:
         self._sp = sp
-        self._req_pitch, self._req_yaw = req_pitch, req_yaw
-        self._rate_deadline = rate_deadline
         self.counters["setpoints"] += 1
         if not roi:
             self._roi = None
@@ -601,7 +652,8 @@ class GimbalProtocol:
                 not -90.0 <= lat <= 90.0 or not -180.0 <= lon <= 180.0 or not -1e4 < alt < 1e5:
             self.counters["denied_invalid"] += 1
             return R_DENIED, []
-        if not self._vehicle_position_known(now) or not self._heading_known:
+        pos = self._vehicle.position if self._vehicle is not None else None
+        if pos is None or not self._heading_known or (relative and pos.home_alt_m is None):
             return R_TEMP_REJECTED, []
         if self._roi is None:
             self._manual_sp = self._sp
@@ -616,39 +668,35 @@ class GimbalProtocol:
         if self._refused(p[0], src):
             return R_DENIED, []
         if self._roi is not None:
-            back = self._manual_sp or GimbalSetpoint(mode=SetpointMode.NEUTRAL, pitch_rad=0.0,
-                                                     yaw_rad=0.0, t_s=now)
-            self._set(back, back.pitch_rad, back.yaw_rad, None)
+            self._set(self._manual_sp or GimbalSetpoint(mode=SetpointMode.NEUTRAL, pitch_rad=0.0,
+                                                        yaw_rad=0.0, t_s=now))
         return R_ACCEPTED, []
 
-    def _vehicle_position_known(self, now: float) -> bool:
-        v = self._vpos
-        return v is not None and now - v[0] <= self.cfg["vehicle_position_timeout_s"]
-
     def roi_angles(self) -> tuple[float, float] | None:
-        """(pitch, earth yaw) in rad towards the ROI from the last vehicle position."""
-        if self._roi is None or self._vpos is None:
+        """(pitch, earth yaw) in rad towards the ROI from the vehicle's position (flat earth: the
+        ROI is within camera range)."""
+        pos = self._vehicle.position if self._vehicle is not None else None
+        if self._roi is None or pos is None:
             return None
         lat, lon, alt, relative = self._roi
-        _, vlat, vlon, vamsl, home = self._vpos
-        target_amsl = alt + home if relative else alt
-        dn = (lat - vlat) * DEG * EARTH_RADIUS_M
-        de = (lon - vlon) * DEG * EARTH_RADIUS_M * math.cos(vlat * DEG)
-        up = target_amsl - vamsl
-        yaw = math.atan2(de, dn)
-        pitch = math.atan2(up, math.hypot(dn, de))
-        return pitch, yaw
+        if relative:
+            if pos.home_alt_m is None:
+                return None
+            target_amsl = alt + pos.home_alt_m
+        else:
+            target_amsl = alt
+        dn = (lat - pos.lat_deg) * DEG * EARTH_RADIUS_M
+        de = (lon - pos.lon_deg) * DEG * EARTH_RADIUS_M * math.cos(pos.lat_deg * DEG)
+        up = target_amsl - pos.alt_m
+        return math.atan2(up, math.hypot(dn, de)), math.atan2(de, dn)
 
     def _update_roi(self, now: float) -> None:
         ang = self.roi_angles()
         if ang is None:
             return
         pitch, yaw = ang
-        cp = max(self.pitch_min, min(self.pitch_max, pitch))
-        self._sp = GimbalSetpoint(mode=SetpointMode.ANGLE, pitch_rad=cp, yaw_rad=yaw,
+        self._sp = GimbalSetpoint(mode=SetpointMode.ANGLE, pitch_rad=pitch, yaw_rad=yaw,
                                   yaw_frame=YawFrame.EARTH, t_s=now)
-        self._req_pitch, self._req_yaw = pitch, yaw
-        self._rate_deadline = None
         self._next_roi_update = now + 0.05
 
     # ------------------------------------------------------------ streamed setpoints (A, C)
@@ -666,14 +714,14 @@ class GimbalProtocol:
         if req is None:
             c["streamed_ignored"] += 1
             return
-        if self._apply_request(req, now, streamed=True) != R_ACCEPTED:
+        if self._apply_request(req, now) != R_ACCEPTED:
             c["streamed_ignored"] += 1
 
     def _stream_request(self, msg: Any) -> _Request | None:
         flags = msg.flags
         frame = yaw_frame_from_flags(flags)
         mid = msg.get_msgId()
-        if mid == 282:
+        if mid == ID_MANAGER_SET_ATTITUDE:
             q = msg.q
             pitch = yaw = None
             if all(math.isfinite(v) for v in q):
@@ -684,20 +732,21 @@ class GimbalProtocol:
             elif not all(math.isnan(v) for v in q) and any(math.isinf(v) for v in q):
                 return None
             prate, yrate = msg.angular_velocity_y, msg.angular_velocity_z
-        elif mid == 287:
+        elif mid == ID_MANAGER_SET_PITCHYAW:
             pitch, yaw, prate, yrate = msg.pitch, msg.yaw, msg.pitch_rate, msg.yaw_rate
             if (math.isfinite(pitch) and abs(pitch) > math.pi) or \
                     (math.isfinite(yaw) and not -math.pi <= yaw < TWO_PI):
                 return None
-        else:  # 288, unitless -1..1
+        else:  # GIMBAL_MANAGER_SET_MANUAL_CONTROL, unitless -1..1 of the limits and fastest rates
             vals = (msg.pitch, msg.yaw, msg.pitch_rate, msg.yaw_rate)
             if any(math.isinf(v) or (math.isfinite(v) and abs(v) > 1.0) for v in vals):
                 return None
             up, uy, upr, uyr = vals
-            pitch = None if math.isnan(up) else (up * self.pitch_max if up >= 0 else -up * self.pitch_min)
-            yaw = None if math.isnan(uy) else (uy * self.yaw_max if uy >= 0 else -uy * self.yaw_min)
-            prate = NAN if math.isnan(upr) else upr * self.max_rate
-            yrate = NAN if math.isnan(uyr) else uyr * self.max_rate
+            lim = self.limits
+            pitch = None if math.isnan(up) else (up * lim.pitch_max_rad if up >= 0 else -up * lim.pitch_min_rad)
+            yaw = None if math.isnan(uy) else (uy * lim.yaw_max_rad if uy >= 0 else -uy * lim.yaw_min_rad)
+            prate = NAN if math.isnan(upr) else upr * lim.pitch_max_rate_rad_s
+            yrate = NAN if math.isnan(uyr) else uyr * lim.yaw_max_rate_rad_s
             return _Request(flags, pitch, yaw, None if math.isnan(prate) else prate,
                             None if math.isnan(yrate) else yrate, frame)
         for v in (pitch, yaw, prate, yrate):
@@ -717,7 +766,8 @@ class GimbalProtocol:
                 self._second_manager(now, f"component {src[0]}/{src[1]} sends GIMBAL_DEVICE_SET_ATTITUDE"
                                      " to us")
             return []
-        msys = self.cfg["manager_system_id"] or self.own_system
+        vehicle_sys = self._vehicle.system_id if self._vehicle is not None else 0
+        msys = self.cfg["manager_system_id"] or vehicle_sys or self.own_system
         if src[1] != self.cfg["manager_component_id"] or (msys and src[0] != msys):
             self.counters["device_setpoints_ignored"] += 1
             return []
@@ -726,8 +776,7 @@ class GimbalProtocol:
         if flags & GMF_RETRACT:
             mode = SetpointMode.RETRACT if self.has_retract else SetpointMode.NEUTRAL
             if self._sp.mode is not mode:
-                self._set(GimbalSetpoint(mode=mode, pitch_rad=0.0, yaw_rad=0.0, t_s=now), None, None,
-                          None)
+                self._set(GimbalSetpoint(mode=mode, pitch_rad=0.0, yaw_rad=0.0, t_s=now))
             return []
         q = msg.q
         pitch = yaw = None
@@ -741,8 +790,6 @@ class GimbalProtocol:
         if math.isinf(prate) or math.isinf(yrate):
             self.counters["device_setpoints_ignored"] += 1
             return []
-        if pitch is not None:
-            prate = yrate = NAN  # with an attitude the rates are feed-forward, not a speed limit
         req = _Request(flags & ~GMF_RETRACT, pitch, yaw, None if math.isnan(prate) else prate,
                        None if math.isnan(yrate) else yrate, yaw_frame_from_flags(flags))
         if req.pitch is None and req.pitch_rate is None and req.yaw_rate is None and \
@@ -751,41 +798,47 @@ class GimbalProtocol:
             return []
         if flags & GMF_NEUTRAL and self._sp.mode is SetpointMode.NEUTRAL:
             return []
-        if self._apply_request(req, now, streamed=True) != R_ACCEPTED:
+        if self._apply_request(req, now) != R_ACCEPTED:
             self.counters["device_setpoints_ignored"] += 1
         return []
 
     # ------------------------------------------------------------ periodic output
 
     def tick(self, now_s: float, state: GimbalState | None) -> list[Outgoing]:
+        """The status streams due at `now_s` (each link on its own schedule, §14 C 17)."""
         if self._t_start is None:
             self._t_start = now_s
         out: list[Outgoing] = []
         if state is not None:
             self._last_state = state
-            self._heading_known = state.vehicle_heading_rad is not None
-        dl = self._rate_deadline
-        if dl is not None and now_s >= dl:
-            sp = self._sp
-            self._sp = GimbalSetpoint(mode=SetpointMode.RATE, pitch_rate_rad_s=0.0, yaw_rate_rad_s=0.0,
-                                      yaw_frame=sp.yaw_frame, t_s=now_s)
-            self._rate_deadline = None
+            if self._vehicle is None:  # no vehicle module: the stabilizer's view of the heading
+                self._heading_known = state.vehicle_heading_rad is not None
         if self._roi is not None and now_s >= self._next_roi_update:
             self._update_roi(now_s)
-        due = self._due
         if self.is_manager:
             flags = self._manager_flags()
-            iv = self.interval_us[281]
-            d = due[281]
-            if iv > 0 and (d is None or now_s >= d or flags != self._last_281_flags):
-                out.append(Outgoing(self.manager_status(now_s), None))
-                due[281] = self._next_due(d, now_s, iv)
-        iv = self.interval_us[285]
-        d = due[285]
-        if iv > 0 and state is not None and (d is None or now_s >= d):
-            out.append(Outgoing(self.attitude_status(state, now_s), None))
-            due[285] = self._next_due(d, now_s, iv)
+            changed = flags != self._last_281_flags
+            self._stream(out, ID_MANAGER_STATUS, now_s, changed, lambda: self.manager_status(now_s))
+        if state is not None:
+            self._stream(out, ID_DEVICE_ATTITUDE_STATUS, now_s, False,
+                         lambda: self.attitude_status(state, now_s))
         return out
+
+    def _stream(self, out: list[Outgoing], mid: int, now_s: float, force: bool,
+                build: Callable[[], Any]) -> None:
+        """Append stream `mid` for every schedule that is due: the common one (every link without its
+        own interval) and each link's own."""
+        own = [name for name, ivs in self._link_interval.items() if name is not None and mid in ivs]
+        msg = None
+        for name in (None, *own):
+            iv = self._link_interval[name][mid]
+            key = (name, mid)
+            d = self._due.get(key)
+            if iv > 0 and (d is None or now_s >= d or force):
+                if msg is None:
+                    msg = build()
+                out.append(Outgoing(msg, name, frozenset(own)) if name is None else Outgoing(msg, name))
+                self._due[key] = self._next_due(d, now_s, iv)
 
     @staticmethod
     def _next_due(d: float | None, now: float, iv_us: int) -> float:
@@ -794,24 +847,6 @@ class GimbalProtocol:
             return now + period
         nxt = d + period
         return nxt if nxt > now else now + period
-
-    def _update_clamp_flags(self, state: GimbalState | None) -> None:
-        f = 0
-        sp = self._sp
-        if sp.mode is SetpointMode.ANGLE:
-            rp = self._req_pitch
-            if rp is not None and not self.pitch_min <= rp <= self.pitch_max:
-                f |= GimbalDeviceError.AT_PITCH_LIMIT
-            ry = self._req_yaw
-            if ry is not None:
-                if sp.yaw_frame is YawFrame.EARTH:
-                    if state is not None and state.vehicle_heading_rad is not None:
-                        ry = wrap_pi(ry - state.vehicle_heading_rad)
-                    else:
-                        ry = None
-                if ry is not None and not self.yaw_min <= ry <= self.yaw_max:
-                    f |= GimbalDeviceError.AT_YAW_LIMIT
-        self._clamp_flags = int(f)
 
     def _manager_flags(self) -> int:
         sp = self._sp
@@ -839,13 +874,18 @@ class GimbalProtocol:
         return mavlink.MAVLink_gimbal_device_information_message(
             self._ms(now), _name(cfg["vendor_name"]), _name(cfg["model_name"]), _name(cfg["custom_name"]),
             fw, int(cfg["hardware_version"]) & 0xFF, int(cfg["uid"]), self.device_caps & 0xFFFF, 0,
-            0.0, 0.0, self.pitch_min, self.pitch_max, self.yaw_min, self.yaw_max,
-            self.device_msg_id, self.device_caps)
+            0.0, 0.0, *self._limits_rad(), self.device_msg_id, self.device_caps)
 
     def manager_information(self, now: float) -> Any:
         return mavlink.MAVLink_gimbal_manager_information_message(
-            self._ms(now), self.manager_caps, self.advertised_id, 0.0, 0.0, self.pitch_min,
-            self.pitch_max, self.yaw_min, self.yaw_max)
+            self._ms(now), self.manager_caps, self.advertised_id, 0.0, 0.0, *self._limits_rad())
+
+    def _limits_rad(self) -> tuple[float, float, float, float]:
+        """pitch min/max, yaw min/max as advertised (a continuous yaw joint: the full circle)."""
+        lim = self.limits
+        if lim.yaw_continuous:
+            return lim.pitch_min_rad, lim.pitch_max_rad, -math.pi, math.pi
+        return lim.pitch_min_rad, lim.pitch_max_rad, lim.yaw_min_rad, lim.yaw_max_rad
 
     def manager_status(self, now: float) -> Any:
         flags = self._manager_flags()
@@ -894,8 +934,7 @@ class GimbalProtocol:
             else:
                 wx = wy = wz = NAN
         q = euler_to_quat(0.0, state.pitch_rad, yaw)  # two-axis: no roll axis, roll reported 0 (§14.44)
-        self._update_clamp_flags(state)
-        failure = int(state.failure_flags) | self._clamp_flags
+        failure = int(state.failure_flags)  # AT_*_LIMIT included: the shaper's, via the stabilizer
         if self.is_manager:
             failure &= ~int(GimbalDeviceError.NO_MANAGER)
         else:

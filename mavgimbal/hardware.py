@@ -45,8 +45,8 @@ def build_app(cfg: dict[str, Any], clock: Any, bus: Any = None) -> GimbalApp:
     except LinkError as exc:
         raise HardwareMissing(f"{exc} (link.autopilot)") from None
     autopilot = links["autopilot"]
-    protocol = GimbalProtocol.from_config(cfg["protocol"], cfg["link"]["system_id"], cfg["link"]["component_id"],
-                                          stabilizer_cfg=cfg["stabilizer"])
+    protocol = GimbalProtocol.from_config(cfg["protocol"], stabilizer_cfg=cfg["stabilizer"],
+                                          identity=autopilot.identity)
     stabilizer = Stabilizer(StabilizerParams(**cfg["stabilizer"]), cfg["estimator"])
     motors = hardware_motor_output(cfg["motors"], clock, autopilot.send, autopilot.system_id)
     return GimbalApp(clock, imu, links, protocol, stabilizer, motors)

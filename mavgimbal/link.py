@@ -986,7 +986,10 @@ class Link:
         q = msg.q
         if not all(math.isfinite(v) for v in q):
             return
-        t = self._aligner286.align(msg.time_boot_us * 1e-6, now) - msg.q_estimated_delay_us * 1e-6
+        if msg.time_boot_us == 0:  # no timestamp (MAVSDK's gimbal_device_tester sends 0): arrival time
+            t = now - msg.q_estimated_delay_us * 1e-6
+        else:
+            t = self._aligner286.align(msg.time_boot_us * 1e-6, now) - msg.q_estimated_delay_us * 1e-6
         wz = msg.angular_velocity_z
         rates: tuple[float, float, float] = (NAN, NAN, NAN)
         if self._att_rates is not None and now - self._att_rates[0] < 0.1:

@@ -49,7 +49,7 @@ import math
 from dataclasses import dataclass
 
 from mavgimbal.rotations import wrap_pi
-from mavgimbal.schema import ConfigError, Key, Section
+from mavgimbal.schema import ConfigError, Key, Section, defaults
 from mavgimbal.types import GimbalSetpoint, SetpointMode, YawFrame
 
 _AT_LIMIT_RAD = 1e-4  # a reference this close to a limit, pushed towards it, is "at the limit"
@@ -83,24 +83,27 @@ def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
 
+_D = defaults(CONFIG)  # the one set of defaults: the schema's
+
+
 @dataclass(frozen=True, slots=True)
 class ShaperParams:
-    """The shaper's limits in SI units (see CONFIG for what each means)."""
+    """The shaper's limits in SI units (see CONFIG for what each means; defaults from CONFIG)."""
 
-    pitch_min_rad: float = math.radians(-90.0)
-    pitch_max_rad: float = math.radians(30.0)
-    yaw_min_rad: float = math.radians(-160.0)
-    yaw_max_rad: float = math.radians(160.0)
-    yaw_continuous: bool = False
-    pitch_max_rate_rad_s: float = math.radians(90.0)
-    yaw_max_rate_rad_s: float = math.radians(90.0)
-    pitch_max_accel_rad_s2: float = math.radians(360.0)
-    yaw_max_accel_rad_s2: float = math.radians(360.0)
-    rate_timeout_s: float = 1.0
-    neutral_pitch_rad: float = 0.0
-    neutral_yaw_rad: float = 0.0
-    retract_pitch_rad: float = math.radians(-90.0)
-    retract_yaw_rad: float = 0.0
+    pitch_min_rad: float = math.radians(_D["pitch_min_deg"])
+    pitch_max_rad: float = math.radians(_D["pitch_max_deg"])
+    yaw_min_rad: float = math.radians(_D["yaw_min_deg"])
+    yaw_max_rad: float = math.radians(_D["yaw_max_deg"])
+    yaw_continuous: bool = _D["yaw_continuous"]
+    pitch_max_rate_rad_s: float = math.radians(_D["pitch_max_rate_dps"])
+    yaw_max_rate_rad_s: float = math.radians(_D["yaw_max_rate_dps"])
+    pitch_max_accel_rad_s2: float = math.radians(_D["pitch_max_accel_dps2"])
+    yaw_max_accel_rad_s2: float = math.radians(_D["yaw_max_accel_dps2"])
+    rate_timeout_s: float = _D["rate_timeout_s"]
+    neutral_pitch_rad: float = math.radians(_D["neutral_pitch_deg"])
+    neutral_yaw_rad: float = math.radians(_D["neutral_yaw_deg"])
+    retract_pitch_rad: float = math.radians(_D["retract_pitch_deg"])
+    retract_yaw_rad: float = math.radians(_D["retract_yaw_deg"])
 
     @classmethod
     def from_config(cls, cfg: dict, path: str = "setpoints") -> ShaperParams:

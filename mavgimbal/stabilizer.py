@@ -118,20 +118,21 @@ class StabilizerParams:
     estimator_startup_s: float = 5.0
     accel_gate_m_s2: float = 2.0
     imu_lever_arm_m: tuple[float, float, float] | list[float] = (0.04, 0.0, 0.07)
-    pitch_min_deg: float = -90.0
-    pitch_max_deg: float = 30.0
-    yaw_min_deg: float = -160.0
-    yaw_max_deg: float = 160.0
-    yaw_continuous: bool = False
-    pitch_max_rate_dps: float = 90.0
-    yaw_max_rate_dps: float = 90.0
-    pitch_max_accel_dps2: float = 360.0
-    yaw_max_accel_dps2: float = 360.0
-    rate_timeout_s: float = 1.0
-    neutral_pitch_deg: float = 0.0
-    neutral_yaw_deg: float = 0.0
-    retract_pitch_deg: float = -90.0
-    retract_yaw_deg: float = 0.0
+    # the setpoint shaper's keys, defaults from its schema
+    pitch_min_deg: float = setpoints.CONFIG["pitch_min_deg"].default
+    pitch_max_deg: float = setpoints.CONFIG["pitch_max_deg"].default
+    yaw_min_deg: float = setpoints.CONFIG["yaw_min_deg"].default
+    yaw_max_deg: float = setpoints.CONFIG["yaw_max_deg"].default
+    yaw_continuous: bool = setpoints.CONFIG["yaw_continuous"].default
+    pitch_max_rate_dps: float = setpoints.CONFIG["pitch_max_rate_dps"].default
+    yaw_max_rate_dps: float = setpoints.CONFIG["yaw_max_rate_dps"].default
+    pitch_max_accel_dps2: float = setpoints.CONFIG["pitch_max_accel_dps2"].default
+    yaw_max_accel_dps2: float = setpoints.CONFIG["yaw_max_accel_dps2"].default
+    rate_timeout_s: float = setpoints.CONFIG["rate_timeout_s"].default
+    neutral_pitch_deg: float = setpoints.CONFIG["neutral_pitch_deg"].default
+    neutral_yaw_deg: float = setpoints.CONFIG["neutral_yaw_deg"].default
+    retract_pitch_deg: float = setpoints.CONFIG["retract_pitch_deg"].default
+    retract_yaw_deg: float = setpoints.CONFIG["retract_yaw_deg"].default
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "imu_lever_arm_m", tuple(self.imu_lever_arm_m))  # YAML gives a list

@@ -95,6 +95,7 @@ class VehiclePosition:
     lat_deg: float
     lon_deg: float
     alt_m: float  # above mean sea level
+    home_alt_m: float | None = None  # home's altitude above mean sea level (alt - relative_alt), if known
 
 
 @dataclass(frozen=True, slots=True)

@@ -184,8 +184,8 @@ class Simulation:
         if options.protocol_mode is not None:
             protocol_cfg["mode"] = ProtocolMode(options.protocol_mode).value
         self.protocol_mode = ProtocolMode(protocol_cfg["mode"])
-        protocol = GimbalProtocol.from_config(protocol_cfg, link_cfg["system_id"], link_cfg["component_id"],
-                                              stabilizer_cfg=st)
+        protocol = GimbalProtocol.from_config(protocol_cfg, stabilizer_cfg=st,
+                                              identity=links["autopilot"].identity)
         self.stabilizer = Stabilizer(StabilizerParams(**st), cfg["estimator"])
         self.app = GimbalApp(clock, driver, links, protocol, self.stabilizer, SimulatedMotors(self.plant))
 

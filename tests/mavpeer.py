@@ -128,8 +128,9 @@ class GimbalSide:
     def _send(self, out: list[Any]) -> None:
         for o in out:
             if o.link_name is None:
-                for link in self.links.values():
-                    link.send(o.msg)
+                for name, link in self.links.items():
+                    if name not in o.exclude:
+                        link.send(o.msg)
             else:
                 self.links[o.link_name].send(o.msg)
 

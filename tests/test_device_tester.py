@@ -1,13 +1,19 @@
-"""§14.52 by emulation: the stages of MAVSDK's C++ ``gimbal_device_tester`` (cpp/examples/
-gimbal_device_tester, reference §9.1) replayed with a pymavlink peer against `mavgimbal sim
---realtime` in mode B (`protocol.mode: device`).
+"""§14.52 by emulation: the stages of MAVSDK's C++ ``gimbal_device_tester`` (examples/
+gimbal_device_tester, reference §9.1) replayed with a pymavlink peer against `mavgimbal sim --autopilot`
+in mode B, configured as docs/bench_bringup.md says for the tester (`link.system_id: 33`,
+`protocol.status_yaw_frame: earth`).
 
-The tester itself is a C++ example that the `mavsdk` Python package does not ship, so the stages are
-re-implemented here as the reference describes them: request GIMBAL_DEVICE_INFORMATION (2 s timeout);
-check sysid/compid/HEARTBEAT type and the 285 targets; then, acting as the autopilot's gimbal manager
-(sysid 1, compid 1), stream GIMBAL_DEVICE_SET_ATTITUDE at 20 Hz with the *legacy* flags
-(ROLL_LOCK|PITCH_LOCK, + YAW_LOCK for lock) through pitch, yaw-follow, yaw-lock, pitch-rate, yaw-rate
-and angle+rate stages, each checked within ±5°. The simulated autopilot provides 286.
+What the real tester does, and so does this emulation: it is the *autopilot* (MAVSDK usage type
+autopilot, system id 33, component 1) on the gimbal's autopilot link; a sender thread sends, every
+50 ms, AUTOPILOT_STATE_FOR_GIMBAL_DEVICE (broadcast, ``time_boot_us = 0``: no timestamp) with the
+vehicle's attitude and GIMBAL_DEVICE_SET_ATTITUDE (broadcast) with the *legacy* flags (ROLL_LOCK |
+PITCH_LOCK, + YAW_LOCK for lock) and the current setpoint (NaN angles → NaN quaternion for rate
+stages); it reads the camera's attitude from GIMBAL_DEVICE_ATTITUDE_STATUS as Euler angles (earth
+frame: in follow mode it expects the setpoint plus the vehicle's yaw). Stages: device information
+within 2 s; yaw near 0; sysid/compid/targets/HEARTBEAT type; pitch angles; yaw follow; yaw lock after
+the vehicle turned 30° left; pitch and yaw rates; angle with rate = speed limit ("tilt down with
+10 deg/s until 20 deg": half-way at half time). Margins: the tester's ±5°, and times measured from the
+status messages' arrival rather than from sleeps, so a loaded machine does not fail a correct gimbal.
 """
 
 from __future__ import annotations
@@ -16,101 +22,217 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
 
-from mavgimbal.link import euler_to_quat, quat_to_euler
+from mavgimbal.rotations import euler_to_quat, quat_to_euler
 from tests.conftest import stop_process
 from tests.mavpeer import NAN, UdpPeer, m
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 D = math.pi / 180
+TESTER_SYSID = 33
+MARGIN_DEG = 5.0  # the tester's
+SETTLE_S = 2.0  # the tester waits this long after each angle setpoint
+EXTRA_S = 4.0  # … and this emulation up to this much more on a loaded machine
+# the pan stages at the tester's ±60° (its targets without usable limits): a ±160° sweep is 320°,
+# more than the 2 s it allows at the 90°/s slew limit
+PAN_STAGES = ((0.0, 60.0), (0.0, -60.0), (-45.0, 0.0), (-45.0, 60.0), (-45.0, -60.0), (0.0, 0.0))
+
+
+class DeviceTester:
+    """The tester's sender thread and its view of the gimbal."""
+
+    def __init__(self, peer: UdpPeer) -> None:
+        self.peer = peer
+        self.lock = threading.Lock()
+        self.vehicle_yaw_deg = 0.0
+        self.setpoint = (0.0, 0.0, NAN, NAN, False)  # pitch deg, yaw deg, pitch rate, yaw rate, lock
+        self.statuses: list[tuple[float, float, float, object]] = []  # (rx time, pitch, yaw, msg)
+        self.heartbeats: list[object] = []
+        self.infos: list[object] = []
+        self.stop = threading.Event()
+        self.sending = threading.Event()
+        self.threads = [threading.Thread(target=self._send, daemon=True),
+                        threading.Thread(target=self._recv, daemon=True)]
+        for t in self.threads:
+            t.start()
+
+    def _recv(self) -> None:
+        while not self.stop.is_set():
+            for msg in self.peer.recv(0.05):
+                kind = msg.get_type()
+                with self.lock:
+                    if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+                        _, p, y = quat_to_euler(msg.q)
+                        self.statuses.append((msg._rx_time, math.degrees(p), math.degrees(y), msg))
+                    elif kind == "HEARTBEAT":
+                        self.heartbeats.append(msg)
+                    elif kind == "GIMBAL_DEVICE_INFORMATION":
+                        self.infos.append(msg)
+
+    def _send(self) -> None:
+        while not self.stop.is_set():
+            if self.sending.is_set() and self.peer.dest is not None:
+                with self.lock:
+                    yaw = self.vehicle_yaw_deg
+                    pitch, gyaw, prate, yrate, lock = self.setpoint
+                self.peer.send(m.MAVLink_autopilot_state_for_gimbal_device_message(
+                    0, 0, 0, list(euler_to_quat(0.0, 0.0, yaw * D)), 0, 0.0, 0.0, 0.0, 0, 0.0,
+                    m.ESTIMATOR_ATTITUDE, m.MAV_LANDED_STATE_IN_AIR, NAN))
+                flags = m.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | m.GIMBAL_DEVICE_FLAGS_PITCH_LOCK
+                if lock:
+                    flags |= m.GIMBAL_DEVICE_FLAGS_YAW_LOCK
+                q = [NAN] * 4 if math.isnan(pitch) else list(euler_to_quat(0.0, pitch * D, gyaw * D))
+                rates = (0.0 if math.isfinite(prate) or math.isfinite(yrate) else NAN,
+                         prate * D, yrate * D)
+                self.peer.send(m.MAVLink_gimbal_device_set_attitude_message(0, 0, flags, q, *rates))
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        self.stop.set()
+        for t in self.threads:
+            t.join(timeout=2)
+
+    def latest(self) -> tuple[float, float, float, object]:
+        with self.lock:
+            assert self.statuses, "no GIMBAL_DEVICE_ATTITUDE_STATUS"
+            return self.statuses[-1]
+
+    def set(self, pitch: float, yaw: float, prate: float = NAN, yrate: float = NAN, lock: bool = False) -> float:
+        with self.lock:
+            self.setpoint = (pitch, yaw, prate, yrate, lock)
+        return time.monotonic()
+
+    # ------------------------------------------------------------ stages
+
+    def angle(self, pitch: float, yaw: float, lock: bool = False) -> None:
+        """Pitch/yaw angle: within ±5° after 2 s (and, loaded, up to EXTRA_S later)."""
+        t0 = self.set(pitch, yaw, lock=lock)
+        expect_yaw = yaw if lock else yaw + self.vehicle_yaw_deg
+        time.sleep(SETTLE_S)
+        deadline = t0 + SETTLE_S + EXTRA_S
+        while True:
+            _, p, y, _ = self.latest()
+            ok_p = abs(p - pitch) <= MARGIN_DEG
+            ok_y = abs(math.remainder(y - expect_yaw, 360.0)) <= MARGIN_DEG or abs(pitch) >= 80.0
+            if ok_p and ok_y:
+                return
+            assert time.monotonic() < deadline, f"angle stage {pitch}/{yaw} lock={lock}: at {p:.1f}/{y:.1f}"
+            time.sleep(0.05)
+
+    def rate(self, prate: float, yrate: float, duration_s: float) -> None:
+        """Rates only: the attitude changes by rate × elapsed time (±5°, plus the status latency)."""
+        _, p0, y0, _ = self.latest()
+        t0 = self.set(NAN, NAN, prate, yrate)
+        time.sleep(duration_s)
+        t1, p1, y1, _ = self.latest()
+        elapsed = t1 - t0
+        slack = MARGIN_DEG + 0.3 * max(abs(prate), abs(yrate))  # a status period and the loop's lag
+        assert abs((p1 - p0) - prate * elapsed) <= slack, (prate, p0, p1, elapsed)
+        assert abs(math.remainder((y1 - y0) - yrate * elapsed, 360.0)) <= slack, (yrate, y0, y1, elapsed)
+
+    def stop_rate(self) -> None:
+        self.set(NAN, NAN, 0.0, 0.0)
+        time.sleep(0.5)
+
+    def angle_and_rate(self, prate: float, pitch: float) -> None:
+        """An angle with a rate: the rate is the speed limit (half-way at half time, there at the end)."""
+        _, p0, _, _ = self.latest()
+        t0 = self.set(pitch, 0.0, prate, 0.0)
+        needed_s = abs((pitch - p0) / prate)
+        time.sleep(needed_s / 2)
+        t_half, p_half, _, _ = self.latest()
+        expected = p0 + math.copysign(abs(prate), pitch - p0) * min(t_half - t0, needed_s)
+        assert abs(p_half - expected) <= MARGIN_DEG + 0.3 * abs(prate), (p0, p_half, expected, t_half - t0)
+        time.sleep(needed_s / 2 + 0.001)
+        deadline = t0 + needed_s + EXTRA_S
+        while abs(self.latest()[1] - pitch) > MARGIN_DEG:
+            assert time.monotonic() < deadline, (pitch, self.latest()[1])
+            time.sleep(0.05)
 
 
 def test_s52_mode_b_passes_the_gimbal_device_tester_stages(tmp_path):
     cfg = tmp_path / "device.yaml"
-    cfg.write_text("protocol:\n  mode: device\n")
-    tester = UdpPeer(1, 1)  # acts as autopilot + gimbal manager of system 1
+    cfg.write_text(f"protocol:\n  mode: device\n  status_yaw_frame: earth\nlink:\n  system_id: {TESTER_SYSID}\n")
+    peer = UdpPeer(TESTER_SYSID, 1)  # the tester is the autopilot (and its gimbal manager)
     env = dict(os.environ, PYTHONPATH=ROOT)
     log = open(tmp_path / "sim.log", "w")  # noqa: SIM115 - closed in finally
-    proc = subprocess.Popen([sys.executable, "-m", "mavgimbal", "-v", "sim", "--realtime", "--duration", "60",
-                             "--json", "--config", str(cfg), "--gcs", f"udpout:127.0.0.1:{tester.port}"],
+    proc = subprocess.Popen([sys.executable, "-m", "mavgimbal", "-v", "sim", "--autopilot",
+                             f"udpout:127.0.0.1:{peer.port}", "--duration", "120", "--config", str(cfg)],
                             env=env, stdout=subprocess.DEVNULL, stderr=log, text=True)
+    tester = DeviceTester(peer)
     try:
         _stages(tester)
     except BaseException as exc:
-        proc.terminate()
-        proc.wait(timeout=10)
+        stop_process(proc, 10)
         log.close()
         raise AssertionError(f"{exc!r}; simulation log:\n{(tmp_path / 'sim.log').read_text()[-4000:]}") from exc
     finally:
+        tester.close()
         if not log.closed:
             log.close()
         stop_process(proc, 5)
-        tester.close()
+        peer.close()
 
 
-def _stages(tester: UdpPeer) -> None:
-    got = tester.recv(8.0, "HEARTBEAT")
-    hb = [x for x in got if x.get_type() == "HEARTBEAT"][-1]
-    # stage: identity
-    assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.type) == (1, 154, m.MAV_TYPE_GIMBAL)
-    # stage: device information within 2 s
-    tester.send(m.MAVLink_command_long_message(1, 154, 512, 0, 283, 0, 0, 0, 0, 0, 0))
-    got = tester.recv(2.0, "GIMBAL_DEVICE_INFORMATION")
-    info = [x for x in got if x.get_type() == "GIMBAL_DEVICE_INFORMATION"]
-    assert info and info[0].get_srcComponent() == 154 and info[0].gimbal_device_id == 0
-    st = [x for x in tester.recv(0.5) if x.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
-    assert st and all((x.target_system, x.target_component) == (0, 0) for x in st)
-    assert all(x.gimbal_device_id == 0 for x in st)
-    # mode B: never a manager
-    tester.send(m.MAVLink_command_long_message(1, 154, 512, 0, 280, 0, 0, 0, 0, 0, 0))
-    acks = [x for x in tester.recv(1.0, "COMMAND_ACK") if x.get_type() == "COMMAND_ACK"]
-    assert acks and acks[-1].result == m.MAV_RESULT_UNSUPPORTED
-
-    def stream(seconds: float, flags: int, q, rates=(NAN, NAN, NAN)) -> list:
-        out = []
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            tester.send(m.MAVLink_gimbal_device_set_attitude_message(1, 154, flags, list(q), *rates))
-            out += [x for x in tester.recv(0.05) if x.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
-        return out
-
-    def last_angles(statuses) -> tuple[float, float, int]:
-        s = statuses[-1]
-        _, p, y = quat_to_euler(s.q)
-        return math.degrees(p), math.degrees(y), s.flags
-
-    legacy, lock = 4 | 8, 4 | 8 | 16
-    # stage: pitch
-    for pitch in (-45.0, 15.0):
-        p, y, flags = last_angles(stream(2.0, legacy, euler_to_quat(0, pitch * D, 0)))
-        assert abs(p - pitch) < 5 and abs(y) < 5, (pitch, p, y)
-        assert flags & 32  # reported in the vehicle frame (what ArduPilot needs)
-    # stage: yaw follow
-    for yaw in (-60.0, 45.0):
-        p, y, _ = last_angles(stream(2.5, legacy, euler_to_quat(0, 0, yaw * D)))
-        assert abs(y - yaw) < 5 and abs(p) < 5, (yaw, p, y)
-    # stage: yaw lock (earth frame; the simulated vehicle points north, so the numbers agree)
-    statuses = stream(2.5, lock, euler_to_quat(0, -10 * D, 30 * D))
-    p, y, flags = last_angles(statuses)
-    s = statuses[-1]
-    earth = math.degrees(math.remainder(math.radians(y) + s.delta_yaw, 2 * math.pi))
-    assert abs(p + 10) < 5 and abs(earth - 30) < 5 and flags & 16, (p, y, earth)
-    # stage: pitch rate, yaw rate (q NaN, rates)
-    stream(1.5, legacy, euler_to_quat(0, 0, 0))
-    p0, y0, _ = last_angles(stream(0.3, legacy, [NAN] * 4, (NAN, 10 * D, NAN)))
-    p1, _, _ = last_angles(stream(1.5, legacy, [NAN] * 4, (NAN, 10 * D, NAN)))
-    assert 8 < p1 - p0 < 22, (p0, p1)
-    _, y0, _ = last_angles(stream(0.3, legacy, [NAN] * 4, (NAN, NAN, -15 * D)))
-    _, y1, _ = last_angles(stream(1.5, legacy, [NAN] * 4, (NAN, NAN, -15 * D)))
-    assert -30 < y1 - y0 < -12, (y0, y1)
-    # stage: angle and rate together, then the setpoint stream stops: attitude held, no jump
-    p, y, _ = last_angles(stream(2.5, legacy, euler_to_quat(0, -20 * D, 10 * D), (NAN, NAN, NAN)))
-    assert abs(p + 20) < 5 and abs(y - 10) < 5
-    held = [x for x in tester.recv(1.0) if x.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
-    for s in held:
-        _, hp, hy = quat_to_euler(s.q)
-        assert abs(math.degrees(hp) + 20) < 5 and abs(math.degrees(hy) - 10) < 5
+def _stages(t: DeviceTester) -> None:
+    # connect: the device's HEARTBEAT (MAVSDK waits up to 5 s for a new system)
+    deadline = time.monotonic() + 15.0
+    while not t.heartbeats:
+        assert time.monotonic() < deadline, "no HEARTBEAT from the gimbal"
+        time.sleep(0.05)
+    # device information within 2 s (REQUEST_MESSAGE to the discovered system and component)
+    t.peer.send(m.MAVLink_command_long_message(TESTER_SYSID, 154, m.MAV_CMD_REQUEST_MESSAGE, 0,
+                                               m.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION, 0, 0, 0, 0, 0, 0))
+    deadline = time.monotonic() + 2.0
+    while not t.infos:
+        assert time.monotonic() < deadline, "no GIMBAL_DEVICE_INFORMATION within 2 s"
+        time.sleep(0.02)
+    info = t.infos[0]
+    pitch_min, pitch_max = math.degrees(info.pitch_min), math.degrees(info.pitch_max)
+    assert (round(math.degrees(info.yaw_min)), round(math.degrees(info.yaw_max))) == (-160, 160)
+    t.sending.set()
+    # wait for the yaw estimator to converge: |yaw| < 1° within 20 s
+    deadline = time.monotonic() + 20.0
+    while not (t.statuses and abs(t.latest()[2]) < 1.0):
+        assert time.monotonic() < deadline, "yaw did not converge to 0"
+        time.sleep(0.1)
+    # sysid / compid / targets / HEARTBEAT type
+    _, _, _, st = t.latest()
+    assert (st.get_srcSystem(), st.get_srcComponent()) == (TESTER_SYSID, m.MAV_COMP_ID_GIMBAL)
+    assert (st.target_system, st.target_component) == (0, 0)
+    assert t.heartbeats[-1].type == m.MAV_TYPE_GIMBAL and t.heartbeats[-1].get_srcSystem() == TESTER_SYSID
+    # pitch angles
+    for pitch in (0.0, -45.0, pitch_min, pitch_max, 0.0):
+        t.angle(pitch, 0.0)
+    # yaw follow (the vehicle does not turn)
+    t.angle(0.0, 0.0)
+    for pitch, yaw in PAN_STAGES:
+        t.angle(pitch, yaw)
+    # yaw lock: the vehicle turns 30° left, the camera keeps earth-frame targets
+    t.angle(0.0, 0.0, lock=True)
+    with t.lock:
+        t.vehicle_yaw_deg = -30.0
+    time.sleep(2.0)
+    for pitch, yaw in PAN_STAGES:
+        t.angle(pitch, yaw, lock=True)
+    # pitch rate
+    t.angle(0.0, 0.0)
+    t.rate(-10.0, 0.0, 5.0)
+    t.stop_rate()
+    t.rate(20.0, 0.0, 2.5)
+    t.angle(0.0, 0.0)
+    # yaw rate
+    t.rate(0.0, 5.0, 5.0)
+    t.stop_rate()
+    t.rate(0.0, -10.0, 5.0)
+    t.angle(0.0, 0.0)
+    # angle and rate: the rate is the speed limit towards the angle
+    t.angle(0.0, 0.0)
+    t.angle_and_rate(-10.0, -20.0)
+    t.stop_rate()
+    t.angle(0.0, 0.0)

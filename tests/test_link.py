@@ -41,7 +41,7 @@ def setup(mode=ProtocolMode.STANDALONE, sysid=0, compid=154, **link_kw):
     clock = SimClock()
     a, b = memory_pipe()
     link = Link(a, clock, source_system=sysid, source_component=compid, name="autopilot", **link_kw)
-    proto = GimbalProtocol(mode=mode, own_system=sysid, own_component=compid)
+    proto = GimbalProtocol(mode=mode, identity=link.identity)  # the one identity, shared
     return clock, b, link, GimbalSide({"autopilot": link}, proto, clock)
 
 

@@ -12,7 +12,7 @@ import math
 import pytest
 
 from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
-from tests.mavpeer import NAN, Peer, acks, gimbal_state, m, of_type
+from tests.mavpeer import NAN, Peer, acks, gimbal_state, m, of_type, on_wire
 
 MODES = [ProtocolMode.STANDALONE, ProtocolMode.DEVICE, ProtocolMode.MANAGER_WITH_PX4_CLIENT]
 MANAGER_MODES = [ProtocolMode.STANDALONE, ProtocolMode.MANAGER_WITH_PX4_CLIENT]
@@ -148,13 +148,19 @@ def test_s16_request_281_and_285(mode):
         assert [o.msg.get_type() for o in out] == ["COMMAND_ACK", "GIMBAL_MANAGER_STATUS"]
 
 
-def _periods(p: GimbalProtocol, name: str, t0: float, t1: float, dt: float = 0.001) -> list[float]:
+def _on_link(o, link: str) -> bool:
+    return o.link_name == link or (o.link_name is None and link not in o.exclude)
+
+
+def _periods(p: GimbalProtocol, name: str, t0: float, t1: float, dt: float = 0.001,
+             link: str = "gcs") -> list[float]:
+    """The intervals between the `name` messages that `link` gets."""
     times = []
     n = int((t1 - t0) / dt)
     for i in range(n):
         t = t0 + i * dt
         for o in p.tick(t, gimbal_state(t_s=t)):
-            if o.msg.get_type() == name:
+            if o.msg.get_type() == name and _on_link(o, link):
                 times.append(t)
     return [b - a for a, b in zip(times, times[1:], strict=False)]
 
@@ -183,10 +189,36 @@ def test_s17_set_message_interval(mode):
         per = _periods(p, name, t, t + 1.0)
         assert all(x >= 0.02 - 1e-9 for x in per) and len(per) >= 40
         t += 1.0
-        # invalid intervals change nothing
-        for bad in (NAN, float("inf"), -5):
+        # invalid intervals change nothing: not a number, negative other than -1, beyond 100 s
+        for bad in (NAN, float("inf"), -5, -0.5, 1.001e8, 1e10):
             assert acks(p.handle(GCS.long(511, mid, bad), t, "gcs"))[0].result == m.MAV_RESULT_DENIED
-        assert p.interval_us[mid] == 20000
+        assert p.interval_for(mid, "gcs") == 20000
+        assert acks(p.handle(GCS.long(511, mid, 1e8), t, "gcs"))[0].result == m.MAV_RESULT_ACCEPTED
+        out = p.handle(GCS.long(510, mid), t, "gcs")
+        assert on_wire(out[1].msg).interval_us == 100_000_000  # the answer encodes
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_message_intervals_are_per_link(mode):
+    """A ground station's SET_MESSAGE_INTERVAL changes its own link's stream only."""
+    p = proto(mode)
+    t = 1.0
+    assert acks(p.handle(GCS.long(511, 285, 1_000_000), t, "gcs"))[0].result == m.MAV_RESULT_ACCEPTED
+    gcs = _periods(p, "GIMBAL_DEVICE_ATTITUDE_STATUS", t, t + 3.0, link="gcs")
+    assert gcs and all(abs(x - 1.0) <= 0.01 for x in gcs), gcs
+    t += 3.0
+    ap = _periods(p, "GIMBAL_DEVICE_ATTITUDE_STATUS", t, t + 1.0, link="autopilot")
+    assert len(ap) >= 8 and all(abs(x - 0.1) <= 0.01 for x in ap), ap
+    assert p.interval_for(285, "autopilot") == 100000 and p.interval_for(285, "gcs") == 1_000_000
+    assert on_wire(p.handle(GCS.long(510, 285), t, "gcs")[1].msg).interval_us == 1_000_000
+    assert on_wire(p.handle(GCS.long(510, 285), t, "autopilot")[1].msg).interval_us == 100000
+    # off on one link, default again on the other
+    p.handle(GCS.long(511, 285, -1), t, "autopilot")
+    assert _periods(p, "GIMBAL_DEVICE_ATTITUDE_STATUS", t, t + 1.0, link="autopilot") == []
+    t += 1.0
+    p.handle(GCS.long(511, 285, 0), t, "gcs")
+    gcs = _periods(p, "GIMBAL_DEVICE_ATTITUDE_STATUS", t, t + 1.0, link="gcs")
+    assert len(gcs) >= 8 and all(abs(x - 0.1) <= 0.01 for x in gcs), gcs
 
 
 @pytest.mark.parametrize("mode", MODES)

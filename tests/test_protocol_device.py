@@ -13,7 +13,7 @@ import math
 import pytest
 
 from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
-from mavgimbal.link import euler_to_quat, quat_to_euler
+from mavgimbal.rotations import euler_to_quat, quat_to_euler
 from mavgimbal.types import GimbalDeviceError, SetpointMode, YawFrame
 from tests.mavpeer import NAN, Peer, gimbal_state, m, of_type, on_wire
 
@@ -47,7 +47,7 @@ def test_s40_device_information(mode, enc):
     from mavgimbal import __version__
     assert info.firmware_version & 0xFF == int(__version__.split(".")[0])
     assert (info.firmware_version >> 8) & 0xFF == int(__version__.split(".")[1])
-    assert info.pitch_min == pytest.approx(-90 * D, abs=1e-6) and info.yaw_max == pytest.approx(170 * D,
+    assert info.pitch_min == pytest.approx(-90 * D, abs=1e-6) and info.yaw_max == pytest.approx(160 * D,
                                                                                                abs=1e-6)
     expected = 1 if (enc == "small_id" and mode is not ProtocolMode.DEVICE) else 0
     assert info.gimbal_device_id == expected
@@ -259,3 +259,40 @@ def test_mode_b_ignores_manager_commands_and_streams():
     p.handle(GCS.wire(m.MAVLink_gimbal_manager_set_pitchyaw_message(1, 154, 12, 0, -0.5, 0, NAN, NAN)),
              1.0, "gcs")
     assert p.setpoint.mode is SetpointMode.NEUTRAL
+
+
+def test_mode_b_rate_with_attitude_is_the_speed_limit():
+    """§14 E 34 in every mode: 284 with a quaternion and finite rates goes to the attitude at the rate
+    (MAVSDK's tester: "tilt down with 10 deg/s until 20 deg" is half-way after 1 s)."""
+    from mavgimbal.setpoints import SetpointShaper
+
+    p = proto(ProtocolMode.DEVICE)
+    q = euler_to_quat(0, -20 * D, 0)
+    sh = SetpointShaper(p.limits)
+    t, dt = 0.0, 0.005
+    p.handle(dev_sp(AP, 12, q, (NAN, -10 * D, NAN)), t, "autopilot")
+    assert p.setpoint.mode is SetpointMode.ANGLE and p.setpoint.pitch_rate_rad_s == pytest.approx(-10 * D)
+    while t < 1.0 - 1e-9:
+        t += dt
+        p.handle(dev_sp(AP, 12, q, (NAN, -10 * D, NAN)), t, "autopilot")
+        sh.update(p.setpoint, t, dt, camera_pitch_rad=0.0, camera_yaw_vehicle_rad=0.0, frame_pitch_rad=0.0,
+                  frame_yaw_rad=0.0, heading_rad=0.0)
+    assert sh.pitch_rad == pytest.approx(-10 * D, abs=0.3 * D)  # not -20: the rate limits the speed
+    while t < 2.5:
+        t += dt
+        p.handle(dev_sp(AP, 12, q, (NAN, -10 * D, NAN)), t, "autopilot")
+        sh.update(p.setpoint, t, dt, camera_pitch_rad=0.0, camera_yaw_vehicle_rad=0.0, frame_pitch_rad=0.0,
+                  frame_yaw_rad=0.0, heading_rad=0.0)
+    assert sh.pitch_rad == pytest.approx(-20 * D, abs=1e-6)
+
+
+def test_mode_b_manager_is_the_vehicle_the_vehicle_module_reports():
+    from mavgimbal.types import VehicleState
+
+    p = proto(ProtocolMode.DEVICE)
+    p.set_vehicle(VehicleState(0.5, system_id=7, component_id=1, link_name="autopilot"))
+    q = euler_to_quat(0, -30 * D, 20 * D)
+    p.handle(dev_sp(AP, 12, q), 1.0, "autopilot")  # 1/1 is not the autopilot
+    assert p.setpoint.mode is SetpointMode.NEUTRAL and p.counters["device_setpoints_ignored"] == 1
+    p.handle(dev_sp(Peer(7, 1), 12, q, target=(0, 154)), 1.0, "autopilot")
+    assert p.setpoint.pitch_rad == pytest.approx(-30 * D, abs=1e-6)

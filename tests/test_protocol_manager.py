@@ -12,8 +12,16 @@ import math
 import pytest
 
 from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode, yaw_frame_from_flags
-from mavgimbal.link import euler_to_quat
-from mavgimbal.types import GimbalDeviceError, SetpointMode, YawFrame
+from mavgimbal.rotations import euler_to_quat
+from mavgimbal.setpoints import SetpointShaper
+from mavgimbal.types import (
+    CarrierState,
+    GimbalDeviceError,
+    SetpointMode,
+    VehiclePosition,
+    VehicleState,
+    YawFrame,
+)
 from tests.mavpeer import NAN, Peer, acks, gimbal_state, m, of_type, on_wire
 
 MANAGER_MODES = [ProtocolMode.STANDALONE, ProtocolMode.MANAGER_WITH_PX4_CLIENT]
@@ -277,7 +285,7 @@ def test_s31_units(mode):
     p.handle(QGC.wire(m.MAVLink_gimbal_manager_set_manual_control_message(1, 154, 12, 0, 1.0, -0.5, NAN,
                                                                           NAN)), 1.0, "gcs")
     assert p.setpoint.pitch_rad == pytest.approx(30 * D)  # +1 = pitch max
-    assert p.setpoint.yaw_rad == pytest.approx(-85 * D)  # -0.5 of yaw min -170
+    assert p.setpoint.yaw_rad == pytest.approx(-80 * D)  # -0.5 of yaw min -160
 
 
 @pytest.mark.parametrize("flags,expected", [(32, YawFrame.VEHICLE), (64, YawFrame.EARTH),
@@ -326,7 +334,11 @@ def test_s34_nan_combinations(mode):
 @pytest.mark.parametrize("mode", MANAGER_MODES)
 @pytest.mark.parametrize("kind", [282, 287, 288])
 def test_s35_streamed_rates_expire_after_1s_and_zero_stops(mode, kind):
+    """The protocol passes each refresh on with its time; the shaper (the one owner of expiry) takes a
+    rate older than 1 s as 0 and stops, and a fresh explicit 0 stops at once."""
     p = proto(mode)
+    sh = SetpointShaper(p.limits)
+    clock = {"t": 1.0}
 
     def send(rate: float, t: float):
         if kind == 282:
@@ -337,35 +349,60 @@ def test_s35_streamed_rates_expire_after_1s_and_zero_stops(mode, kind):
             msg = m.MAVLink_gimbal_manager_set_manual_control_message(1, 154, 12, 0, NAN, NAN, rate, NAN)
         p.handle(QGC.wire(msg), t, "gcs")
 
-    send(0.5, 1.0)
-    for t in (1.2, 1.5, 1.9):
-        p.tick(t, gimbal_state(t_s=t))
-        assert p.setpoint.pitch_rate_rad_s != 0.0
-    send(0.5, 1.9)  # refresh
-    p.tick(2.8, gimbal_state(t_s=2.8))
-    assert p.setpoint.pitch_rate_rad_s != 0.0
-    p.tick(2.95, gimbal_state(t_s=2.95))
-    assert p.setpoint.mode is SetpointMode.RATE and p.setpoint.pitch_rate_rad_s == 0.0  # expired
-    send(0.5, 3.0)
-    send(0.0, 3.1)  # explicit zero: stops at once
+    def run_to(t1: float, dt: float = 0.005):
+        while clock["t"] < t1 - 1e-9:
+            clock["t"] += dt
+            sh.update(p.setpoint, clock["t"], dt, camera_pitch_rad=sh.pitch_rad, camera_yaw_vehicle_rad=0.0,
+                      frame_pitch_rad=sh.pitch_rad, frame_yaw_rad=0.0, heading_rad=0.0)
+
+    send(-0.3, 1.0)
+    run_to(1.9)
+    assert sh.pitch_rate_rad_s < -0.1 and not sh.rates_expired
+    send(-0.3, 1.9)  # refresh
+    assert p.setpoint.t_s == 1.9
+    run_to(2.85)
+    assert sh.pitch_rate_rad_s < -0.1 and not sh.rates_expired
+    run_to(2.95)
+    assert sh.rates_expired  # 1.05 s after the last refresh
+    run_to(3.3)
+    assert sh.pitch_rate_rad_s == pytest.approx(0.0, abs=1e-9)  # stopped (at the acceleration limit)
+    send(-0.3, 3.3)
+    run_to(3.6)
+    assert sh.pitch_rate_rad_s < -0.1
+    send(0.0, 3.6)  # explicit zero: stops at once
     assert p.setpoint.pitch_rate_rad_s == 0.0
+    run_to(3.9)
+    assert sh.pitch_rate_rad_s == pytest.approx(0.0, abs=1e-9) and not sh.rates_expired
 
 
 @pytest.mark.parametrize("mode", MANAGER_MODES)
 def test_s36_clamped_with_limit_flags(mode):
+    """The request goes on as asked; the shaper clamps it and raises the limit flag; 285 reports the
+    flags of the gimbal's state (the stabilizer fills them from the shaper)."""
     p = proto(mode)
+    sh = SetpointShaper(p.limits)
+
+    def shaped(t: float):
+        sh.update(p.setpoint, t, 0.01, camera_pitch_rad=0.0, camera_yaw_vehicle_rad=0.0, frame_pitch_rad=0.0,
+                  frame_yaw_rad=0.0, heading_rad=0.0)
+        return (GimbalDeviceError.AT_PITCH_LIMIT if sh.at_pitch_limit else GimbalDeviceError.NONE) | \
+            (GimbalDeviceError.AT_YAW_LIMIT if sh.at_yaw_limit else GimbalDeviceError.NONE)
+
     p.handle(QGC.long(1000, -120, 0, NAN, NAN, 12, 0, 0), 1.0, "gcs")
-    assert p.setpoint.pitch_rad == pytest.approx(-90 * D)
-    out = p.tick(1.1, gimbal_state(t_s=1.1, pitch_deg=-90))
-    st = of_type(out, "GIMBAL_DEVICE_ATTITUDE_STATUS")[0]
-    assert st.failure_flags & GimbalDeviceError.AT_PITCH_LIMIT
-    assert not st.failure_flags & GimbalDeviceError.AT_YAW_LIMIT
+    assert p.setpoint.pitch_rad == pytest.approx(-120 * D)  # what was asked
+    flags = shaped(1.0)
+    assert flags == GimbalDeviceError.AT_PITCH_LIMIT
+    st = of_type(p.tick(1.1, gimbal_state(t_s=1.1, pitch_deg=-90, failure=flags)),
+                 "GIMBAL_DEVICE_ATTITUDE_STATUS")[0]
+    assert st.failure_flags == GimbalDeviceError.AT_PITCH_LIMIT
     p.handle(QGC.long(1000, -10, 175, NAN, NAN, 12, 0, 0), 1.2, "gcs")
-    assert p.setpoint.yaw_rad == pytest.approx(170 * D)
-    st = of_type(p.tick(1.3, gimbal_state(t_s=1.3)), "GIMBAL_DEVICE_ATTITUDE_STATUS")[0]
-    assert st.failure_flags & GimbalDeviceError.AT_YAW_LIMIT
-    assert not st.failure_flags & GimbalDeviceError.AT_PITCH_LIMIT
+    assert p.setpoint.yaw_rad == pytest.approx(175 * D)
+    flags = shaped(1.2)
+    assert flags == GimbalDeviceError.AT_YAW_LIMIT  # the limit is 160°
+    st = of_type(p.tick(1.3, gimbal_state(t_s=1.3, failure=flags)), "GIMBAL_DEVICE_ATTITUDE_STATUS")[0]
+    assert st.failure_flags == GimbalDeviceError.AT_YAW_LIMIT
     p.handle(QGC.long(1000, -10, 10, NAN, NAN, 12, 0, 0), 1.4, "gcs")
+    assert shaped(1.4) == GimbalDeviceError.NONE
     st = of_type(p.tick(1.5, gimbal_state(t_s=1.5)), "GIMBAL_DEVICE_ATTITUDE_STATUS")[0]
     assert st.failure_flags == 0
 
@@ -403,10 +440,14 @@ def test_s38_neutral_and_retract(mode):
     assert r.setpoint.mode is SetpointMode.RETRACT
 
 
+def _vehicle(t: float, lat_deg: float = 47.3977) -> VehicleState:
+    """The autopilot as the vehicle module publishes it: heading north, 500 m AMSL, home 480 m."""
+    att = CarrierState(t, t, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0, "ATTITUDE")
+    return VehicleState(t, 1, 1, "autopilot", att, VehiclePosition(t, lat_deg, 8.5455, 500.0, 480.0))
+
+
 def _with_position(p: GimbalProtocol, t: float = 0.5) -> None:
-    # vehicle at 47.3977 N 8.5455 E, 500 m AMSL, 20 m above home (480 m AMSL), heading north
-    p.handle(PX4.wire(m.MAVLink_global_position_int_message(0, 473_977_000, 85_455_000, 500_000, 20_000,
-                                                            0, 0, 0, 0)), t, "autopilot")
+    p.set_vehicle(_vehicle(t))
     p.tick(t, gimbal_state(t_s=t, heading_deg=0.0))
 
 
@@ -459,8 +500,7 @@ def test_roi_follows_the_vehicle_as_it_moves():
     p.handle(QGC.int_(195, 0, x=473_986_000, y=85_455_000, z=20.0, frame=3), 1.0, "gcs")  # 100 m N
     assert p.setpoint.yaw_rad == pytest.approx(0.0, abs=1e-6)
     # the vehicle flies 200 m north, past the ROI: now it is behind
-    p.handle(PX4.wire(m.MAVLink_global_position_int_message(0, 473_995_000, 85_455_000, 500_000, 20_000,
-                                                            0, 0, 0, 0)), 1.5, "autopilot")
+    p.set_vehicle(_vehicle(1.5, lat_deg=47.3995))
     p.tick(1.6, gimbal_state(t_s=1.6))
     assert abs(p.setpoint.yaw_rad) == pytest.approx(math.pi, abs=1e-6)
 
@@ -486,9 +526,14 @@ def test_bad_input_changes_nothing(mode):
                 m.MAVLink_gimbal_manager_set_manual_control_message(1, 154, 12, 0, 1.5, 0, NAN, NAN)):
         p.handle(QGC.wire(msg), 2.0, "gcs")
         assert p.setpoint is sp
-    # rates beyond the maximum are clamped, not refused
+    # rates beyond the maximum are accepted as asked; the shaper moves at most at its fastest rate
     assert result(p.handle(QGC.long(1000, NAN, NAN, 1000, NAN, 12, 0, 0), 2.0, "gcs")) == 0
-    assert p.setpoint.pitch_rate_rad_s == pytest.approx(90 * D)
+    assert p.setpoint.pitch_rate_rad_s == pytest.approx(1000 * D)
+    sh = SetpointShaper(p.limits)
+    for i in range(100):
+        sh.update(p.setpoint, 2.0 + i * 0.005, 0.005, camera_pitch_rad=-0.5, camera_yaw_vehicle_rad=0.0,
+                  frame_pitch_rad=-0.5, frame_yaw_rad=0.0, heading_rad=0.0)
+    assert sh.pitch_rate_rad_s <= 90 * D + 1e-9
 
 
 def test_earth_frame_yaw_without_heading_is_temporarily_rejected():
@@ -596,8 +641,22 @@ def test_random_streamed_setpoints_never_raise():
         for x in (sp.pitch_rad, sp.yaw_rad, sp.pitch_rate_rad_s, sp.yaw_rate_rad_s):
             assert x is None or math.isfinite(x)  # nothing non-finite ever reaches the stabilizer
         if sp.pitch_rad is not None:
-            assert p.pitch_min - 1e-9 <= sp.pitch_rad <= p.pitch_max + 1e-9
+            assert abs(sp.pitch_rad) <= math.pi / 2 + 1e-9  # an attitude's pitch; the shaper limits it
         for o in p.tick(1.1, gimbal_state(t_s=1.1)):
             on_wire(o.msg)
 
     check()
+
+
+@pytest.mark.parametrize("mode", MANAGER_MODES)
+def test_configure_refuses_identities_that_cannot_exist(mode):
+    """(0, 190) or (42, 0) names no sender: accepting it would lock every real one out of control."""
+    p = proto(mode)
+    for params in ((0, 190, -1, -1), (42, 0, -1, -1), (-1, -1, 0, 5), (-1, -1, 9, 0)):
+        out = p.handle(QGC.long(1001, *params, NAN, NAN, 0), 1.0, "gcs")
+        assert result(out) == m.MAV_RESULT_DENIED, params
+        assert (p.primary, p.secondary) == ((0, 0), (0, 0))
+    assert result(p.handle(QGC.long(1001, 255, 190, 0, 0, NAN, NAN, 0), 1.0, "gcs")) == 0
+    assert p.primary == (255, 190)
+    assert result(p.handle(QGC.long(1001, 0, 0, -1, -1, NAN, NAN, 0), 1.0, "gcs")) == 0  # no one
+    assert p.primary == (0, 0)

@@ -396,3 +396,21 @@ def test_random_setpoint_sequences_stay_smooth_and_inside_the_limits(steps, cont
         assert abs(pr1) <= params.pitch_max_rate_rad_s * (1 + 1e-9)
         assert abs(yr1 - yr0) <= params.yaw_max_accel_rad_s2 * DT * (1 + 1e-9)
         assert abs(yr1) <= params.yaw_max_rate_rad_s * (1 + 1e-9)
+
+
+def test_one_set_of_defaults_from_the_schema():
+    """The shaper, the stabilizer's params and the protocol's advertised limits all read the schema."""
+    from dataclasses import asdict
+
+    from mavgimbal import stabilizer
+    from mavgimbal.gimbal_protocol import GimbalProtocol
+
+    d = schema.defaults(CONFIG)
+    assert ShaperParams() == ShaperParams.from_config(d)
+    sp = asdict(stabilizer.StabilizerParams())
+    sp["imu_lever_arm_m"] = list(sp["imu_lever_arm_m"])
+    assert sp == schema.defaults(stabilizer.CONFIG)
+    assert (d["yaw_min_deg"], d["yaw_max_deg"]) == (-160.0, 160.0)
+    info = GimbalProtocol(own_system=1).device_information(0.0)
+    assert (info.yaw_min, info.yaw_max) == (math.radians(-160.0), math.radians(160.0))
+    assert GimbalProtocol(own_system=1).limits == ShaperParams()
