@@ -20,7 +20,6 @@ from mavgimbal.clock import SimClock
 from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
 from mavgimbal.link import (
     CONFIG,
-    Identity,
     Link,
     LinkError,
     Signing,
@@ -31,6 +30,7 @@ from mavgimbal.link import (
 )
 from mavgimbal.mavlink_dialect import mavutil
 from mavgimbal.schema import ConfigError, validate
+from mavgimbal.vehicle import Identity
 from tests.mavpeer import NAN, GimbalSide, Peer, frames, gimbal_state, m, on_wire
 
 MODES = [ProtocolMode.STANDALONE, ProtocolMode.DEVICE, ProtocolMode.MANAGER_WITH_PX4_CLIENT]
@@ -124,7 +124,7 @@ def test_s03_component_id_default_configurable_never_0_to_6():
         side.run(1.5, each=lambda out=out, far=far: out.extend(far.read()))
         assert {f[6] for f in frames(bytes(out))} == {c}
     for bad in range(0, 7):
-        with pytest.raises(LinkError):
+        with pytest.raises(ValueError):
             Identity(1, bad)
         with pytest.raises(ConfigError):
             validate(CONFIG, {"component_id": bad})
@@ -490,10 +490,11 @@ def test_signing_timestamp_survives_restart(tmp_path):
 
 
 def test_tlog_readable_by_pymavlink(tmp_path):
-    path = str(tmp_path / "flight.tlog")
     clock = SimClock(0.0)
     a, b = memory_pipe()
-    tlog = TlogWriter(path, clock)
+    tlog = TlogWriter(str(tmp_path), clock)
+    path = tlog.path
+    assert os.path.dirname(path) == str(tmp_path) and path.endswith(".tlog")
     link = Link(a, clock, source_system=1, tlog=tlog)
     side = GimbalSide({"autopilot": link}, GimbalProtocol(own_system=1), clock)
     gcs = Peer(255, 190)
@@ -560,16 +561,39 @@ def test_sim_writes_a_tlog_of_all_links_when_configured(tmp_path):
     from sitl.simulation import SimOptions, Simulation
 
     cfg = config.default_config()
-    path = tmp_path / "sim.tlog"
-    cfg["link"]["tlog"] = str(path)
+    cfg["link"]["tlog_dir"] = str(tmp_path)
     sim = Simulation(SimOptions(duration_s=1.5, pitch_deg=-10.0, config=cfg))
     try:
         sim.run()
     finally:
         sim.close()
+    (path,) = tmp_path.glob("*.tlog")  # one file for the session, named by its start time
     mlog = mavutil.mavlink_connection(str(path))
     kinds = set()
+    statuses = []
     while (msg := mlog.recv_match()) is not None:
         kinds.add((msg.get_type(), msg.get_srcComponent()))
+        if msg.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            statuses.append(msg.time_boot_ms)
     assert {("AUTOPILOT_STATE_FOR_GIMBAL_DEVICE", 1), ("GIMBAL_DEVICE_ATTITUDE_STATUS", 154),
             ("COMMAND_LONG", 190), ("COMMAND_ACK", 154), ("HEARTBEAT", 154)} <= kinds
+    # the status broadcast to both links (autopilot, simulated ground station) is logged once per send
+    assert len(statuses) == len(set(statuses))
+
+
+def test_tlog_rotates_by_size_and_each_file_reads_whole(tmp_path):
+    clock = SimClock(0.0)
+    tlog = TlogWriter(str(tmp_path), clock, max_bytes=4000)
+    ap = Peer(1, 1)
+    for _ in range(300):
+        clock.advance_by(0.01)
+        tlog.write(autopilot_hb(ap))
+    tlog.close()
+    assert len(tlog.files) >= 3 and len(set(tlog.files)) == len(tlog.files)
+    total = 0
+    for path in tlog.files:
+        assert os.path.getsize(path) <= 4000
+        mlog = mavutil.mavlink_connection(path)
+        while mlog.recv_match() is not None:
+            total += 1
+    assert total == tlog.frames
