@@ -4,7 +4,10 @@ It sends HEARTBEAT at 1 Hz (sysid 1, compid 1, MAV_TYPE_QUADROTOR), ATTITUDE and
 AUTOPILOT_STATE_FOR_GIMBAL_DEVICE at 50 Hz from the carrier's true motion, and GLOBAL_POSITION_INT at
 5 Hz (hovering `position` above home, for ROI pointing), on any byte transport
 (in-memory pipe in lockstep, UDP on loopback in real time). It answers SET_MESSAGE_INTERVAL for its
-two streams so the app's requests are honoured as a real autopilot would.
+two streams so the app's requests are honoured as a real autopilot would. Besides, it sends what a
+flight controller sends every link (`sitl.peers.traffic.AutopilotTraffic`, flavour ``generic``): boot
+STATUSTEXTs, PARAM_VALUE broadcasts, TIMESYNC, HOME_POSITION / GPS_GLOBAL_ORIGIN, SYS_STATUS, and the
+ground station's broadcasts it routes.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from mavgimbal.mavlink_dialect import NAN, mavlink
 from mavgimbal.rotations import euler_to_quat
 from sitl.mav import mav_on
 from sitl.motion import CarrierTruth
+from sitl.peers.traffic import AutopilotTraffic, Forwarded, ForwardingEncoder
 
 
 class SimulatedAutopilot:
@@ -38,6 +42,9 @@ class SimulatedAutopilot:
         self._next_s[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = boot_s
         self.received: list[Any] = []
         self.keep_received = False
+        lat, lon, amsl, rel = self.position
+        self.traffic = AutopilotTraffic("generic", home=(lat, lon, amsl - rel))
+        self._forwarding = ForwardingEncoder()
 
     def _poll(self, now_s: float) -> None:
         data = self.transport.read()
@@ -60,6 +67,11 @@ class SimulatedAutopilot:
 
     def step(self, now_s: float, truth: CarrierTruth) -> None:
         self._poll(now_s)
+        for item in self.traffic.tick(now_s - self.boot_s):
+            if isinstance(item, Forwarded):
+                self.transport.write(self._forwarding.frame(item))
+            else:
+                self.mav.send(item)
         boot_ms = int((now_s - self.boot_s) * 1000)
         if now_s >= self._next_heartbeat_s:
             self._next_heartbeat_s += 1.0

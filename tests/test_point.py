@@ -101,7 +101,7 @@ def test_no_gimbal_exits_3(capsys):
     code, _ = point("--connect", f"udpin:127.0.0.1:{port}", "--timeout", "0.3", "--pitch", "0")
     assert code == 3 and "no HEARTBEAT from a MAV_TYPE_GIMBAL component" in capsys.readouterr().err
     code, _ = point("--connect", "/dev/ttyNOPE", "--pitch", "0")
-    assert code == 1 and "serial device /dev/ttyNOPE not found" in capsys.readouterr().err
+    assert code == 4 and "serial device /dev/ttyNOPE not found" in capsys.readouterr().err  # connection
 
 
 def test_denied_when_another_controller_has_control_and_roi_without_position():
@@ -132,4 +132,12 @@ def test_mode_b_gimbal_without_a_manager_exits_3(capsys):
 def test_standalone_main_parses_its_own_arguments(capsys):
     with pytest.raises(SystemExit):
         cmd_point.main(["--help"])
-    assert "--take-control" in capsys.readouterr().out
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps the epilog
+    assert "--take-control" in text
+    assert "1 a command not accepted or not answered" in text and "4 connection error" in text
+
+
+def test_ground_station_lives_in_the_library():
+    from mavgimbal import ground_station
+
+    assert cmd_point.GroundStation is ground_station.GroundStation

@@ -22,6 +22,10 @@ Behaviour on the wire (reference §10.2, AP_Mount_MAVLink.cpp / AP_Mount_Gremsy.
   pre-arm failure otherwise).
 * It reads the status quaternion's yaw as body-frame yaw whatever the flags say: earth yaw = that + the
   vehicle's own yaw.
+* Besides, what ArduPilot sends every link (`traffic.AutopilotTraffic`, flavour ``ardupilot``): boot
+  STATUSTEXTs, "PreArm: Mount: not healthy" every 2.5 s until the mount is healthy, the "Mount: …"
+  announcement, PARAM_VALUE broadcasts, TIMESYNC, HOME_POSITION / GPS_GLOBAL_ORIGIN, and what the
+  ground station broadcasts.
 
 At the end it prints one JSON report (see `sitl.peers.common.AutopilotPeer.report`).
 """
@@ -51,6 +55,7 @@ FLAGS_EARTH_FRAME = (mavlink.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | mavlink.GIMBAL_DEVI
 class ArduPilotMount(AutopilotPeer):
     peer_name = "ardupilot"
     heartbeat_autopilot = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    traffic_flavour = "ardupilot"
 
     def __init__(self, motion: CarrierMotion, phases: list[Phase], system_id: int = 1, settle_s: float = 2.5,
                  search_after_s: float = 10.0) -> None:
@@ -79,11 +84,13 @@ class ArduPilotMount(AutopilotPeer):
                          "gimbal_device_id": msg.gimbal_device_id,
                          "pitch_limits_deg": [round(math.degrees(v), 2) for v in (msg.pitch_min, msg.pitch_max)],
                          "yaw_limits_deg": [round(math.degrees(v), 2) for v in (msg.yaw_min, msg.yaw_max)]}
-            self.statustext.append(f"Mount: {msg.vendor_name} {msg.model_name} fw:{fw & 0xFF}.{(fw >> 8) & 0xFF}."
-                                   f"{(fw >> 16) & 0xFF}.{(fw >> 24) & 0xFF}")
+            text = (f"Mount: {msg.vendor_name} {msg.model_name} fw:{fw & 0xFF}.{(fw >> 8) & 0xFF}."
+                    f"{(fw >> 16) & 0xFF}.{(fw >> 24) & 0xFF}")
+            self.statustext.append(text)
             self.found_s = now_s
             # start_sending_attitude_to_gimbal(): our own stream, set locally, always accepted
             self.intervals_s[mavlink.MAVLINK_MSG_ID_AUTOPILOT_STATE_FOR_GIMBAL_DEVICE] = ATTITUDE_INTERVAL_US * 1e-6
+            return [self.traffic.statustext(text)]  # sent to every link, the gimbal's too
         elif kind == "COMMAND_LONG" and msg.target_system in (0, self.system_id) \
                 and msg.target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1):
             return self._command(msg, now_s)
@@ -111,6 +118,9 @@ class ArduPilotMount(AutopilotPeer):
                                          "from": [msg.get_srcSystem(), msg.get_srcComponent()], "result": result})
         return [mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
                                                     msg.get_srcComponent())]
+
+    def prearm_failure(self, now_s: float) -> str | None:
+        return None if self.healthy(now_s) else "Mount: not healthy"
 
     def reported_angles(self, msg: Any) -> tuple[float, float, float]:
         # AP_Mount_Backend: the device quaternion's yaw is body-frame yaw; yaw_ef = yaw_bf + ahrs yaw

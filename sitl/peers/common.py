@@ -23,6 +23,7 @@ from typing import Any
 from mavgimbal.mavlink_dialect import NAN, mavlink, mavutil
 from mavgimbal.rotations import euler_to_quat, quat_to_euler, wrap_pi
 from sitl.motion import CarrierMotion, CarrierTruth, EulerSwayMotion, SineAxis
+from sitl.peers.traffic import AutopilotTraffic, Forwarded, ForwardingEncoder
 
 GIMBAL_COMPID = mavlink.MAV_COMP_ID_GIMBAL
 CRITICAL_FAILURES = (mavlink.GIMBAL_DEVICE_ERROR_FLAGS_ENCODER_ERROR | mavlink.GIMBAL_DEVICE_ERROR_FLAGS_POWER_ERROR
@@ -113,6 +114,7 @@ class AutopilotPeer:
     peer_name = "autopilot"
     heartbeat_autopilot = mavlink.MAV_AUTOPILOT_GENERIC
     health_timeout_s = 1.0
+    traffic_flavour = "generic"  # the non-gimbal traffic it sends (`traffic.AutopilotTraffic`)
 
     def __init__(self, motion: CarrierMotion, phases: list[Phase], system_id: int = 1,
                  settle_s: float = 2.5) -> None:
@@ -144,6 +146,11 @@ class AutopilotPeer:
         self.records: list[_PhaseRecord] = []
         self._next_heartbeat_s = 0.0
         self.done = False
+        self.traffic = AutopilotTraffic(self.traffic_flavour, prearm_failure=self.prearm_failure)
+
+    def prearm_failure(self, now_s: float) -> str | None:
+        """The failing pre-arm check it reports (ArduPilot repeats it as STATUSTEXT), None when none."""
+        return None
 
     # ------------------------------------------------------------------ helpers for subclasses
 
@@ -321,6 +328,7 @@ class AutopilotPeer:
         if not self.health or self.health[-1][1] != healthy:
             self.health.append((round(now_s, 3), healthy))
         out += self.tick_more(now_s)
+        out += self.traffic.tick(now_s)
         return out
 
     def tick_more(self, now_s: float) -> list[Any]:
@@ -369,6 +377,7 @@ class AutopilotPeer:
                         "excursions_over_1deg": r.excursions}
                        for r in self.records],
             "completed": self.done,
+            "other_traffic_sent": self.traffic.sent,
         }
 
 
@@ -422,6 +431,14 @@ def run_peer(peer: AutopilotPeer, connection: str, duration_s: float, period_s: 
     """Move the peer's messages over `connection` in wall-clock time; return its report."""
     conn = mavutil.mavlink_connection(connection, source_system=peer.system_id,
                                       source_component=mavlink.MAV_COMP_ID_AUTOPILOT1)
+    forwarding = ForwardingEncoder()
+
+    def send(out: Any) -> None:
+        if isinstance(out, Forwarded):
+            conn.write(forwarding.frame(out))
+        else:
+            conn.mav.send(out)
+
     t0 = time.monotonic()
     now = 0.0
     try:
@@ -434,9 +451,9 @@ def run_peer(peer: AutopilotPeer, connection: str, duration_s: float, period_s: 
                 if msg.get_type() == "BAD_DATA":
                     continue
                 for out in peer.handle(msg, now):
-                    conn.mav.send(out)
+                    send(out)
             for out in peer.tick(now):
-                conn.mav.send(out)
+                send(out)
             time.sleep(period_s)
     finally:
         conn.close()

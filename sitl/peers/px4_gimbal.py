@@ -19,6 +19,8 @@ Behaviour on the wire (reference §10.1, src/modules/gimbal/output_mavlink.cpp, 
   unless asked with SET_MESSAGE_INTERVAL (ACCEPTED and honoured for any stream it has).
 * GIMBAL_DEVICE_ATTITUDE_STATUS from the device is read by its flags (§7.2): vehicle frame (with
   delta_yaw when given, else the vehicle's own yaw) or earth frame.
+* Besides (`traffic.AutopilotTraffic`, flavour ``px4``): MISSION_CURRENT at 1 Hz and what the ground
+  station broadcasts (its HEARTBEAT, a REQUEST_MESSAGE to target 0), routed to every link.
 
 At the end it prints one JSON report (see `sitl.peers.common.AutopilotPeer.report`).
 """
@@ -55,6 +57,7 @@ FLAGS = {
 class Px4GimbalModule(AutopilotPeer):
     peer_name = "px4"
     heartbeat_autopilot = mavlink.MAV_AUTOPILOT_PX4
+    traffic_flavour = "px4"
 
     def __init__(self, motion: CarrierMotion, phases: list[Phase], system_id: int = 1, settle_s: float = 2.5,
                  link_mode: str = "gimbal", flags_revision: str = "new") -> None:
