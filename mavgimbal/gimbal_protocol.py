@@ -312,6 +312,38 @@ class GimbalProtocol:
         return cls(ProtocolMode(cfg.get("mode", "standalone")), own_system, own_component,
                    {**cfg, **limits}, identity=identity)
 
+    def apply_config(self, cfg: dict[str, Any], stabilizer_cfg: dict[str, Any] | None = None) -> None:
+        """New values of the ``protocol`` section (and of the limits it advertises, from the stabilizer's),
+        from a MAVLink PARAM_SET: stream rates (where SET_MESSAGE_INTERVAL did not set a link's own),
+        status frame. Mode, ids and capabilities are fixed for the run."""
+        for k in ("status_rate_hz", "manager_status_rate_hz", "status_yaw_frame"):
+            if k in cfg:
+                self.cfg[k] = cfg[k]
+        rates = {ID_DEVICE_ATTITUDE_STATUS: self.cfg["status_rate_hz"],
+                 ID_MANAGER_STATUS: self.cfg["manager_status_rate_hz"]}
+        common = self._link_interval[None]
+        for mid in self.default_interval:
+            iv = int(round(1e6 / rates[mid]))
+            if common[mid] == self.default_interval[mid]:
+                common[mid] = iv
+            self.default_interval[mid] = iv
+        if stabilizer_cfg:
+            lim = {k: v for k, v in stabilizer_cfg.items() if k in setpoints.CONFIG}
+            if lim:
+                self.limits = ShaperParams.from_config({**defaults(setpoints.CONFIG), **lim}, "stabilizer")
+
+    def may_configure(self, src: tuple[int, int], now_s: float) -> bool:
+        """Whether `src` may change parameters: while a client holds control (CONFIGURE) only it; in mode
+        B, while the autopilot's manager drives us (284 within no_manager_timeout_s), only that manager."""
+        if self.mode is ProtocolMode.DEVICE:
+            last = self._last_284_s
+            if last is None or now_s - last > float(self.cfg["no_manager_timeout_s"]):
+                return True
+            vehicle_sys = self._vehicle.system_id if self._vehicle is not None else 0
+            sysid = int(self.cfg["manager_system_id"]) or vehicle_sys or self.own_system
+            return src == (sysid, int(self.cfg["manager_component_id"]))
+        return self._in_control(src)
+
     # ------------------------------------------------------------ identity and vehicle
 
     @property
