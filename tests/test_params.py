@@ -180,7 +180,7 @@ def test_protocol_rates_and_limits_follow_their_parameters() -> None:
     svc.handle(psets("GMB_STAT_RATE", 25.0), 1.0, "gcs")
     assert protocol.interval_us[285] == 40000
     svc.handle(psets("GMB_PITCH_MAX", 20.0), 1.0, "gcs")
-    assert protocol.pitch_max == pytest.approx(math.radians(20.0))
+    assert protocol.limits.pitch_max_rad == pytest.approx(math.radians(20.0))  # advertised in 280/283
     assert stab.shaper.params.pitch_max_rad == pytest.approx(math.radians(20.0))
 
 
