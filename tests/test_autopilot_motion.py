@@ -16,6 +16,7 @@ from sitl.mav import mav_on
 from sitl.motion import EulerSwayMotion, SineAxis, euler_rates_to_body
 from sitl.peers.ardupilot_mount import FLAGS_EARTH_FRAME, ArduPilotMount
 from sitl.peers.common import Phase, yawing_carrier
+from sitl.peers.traffic import Forwarded
 
 MOTION = EulerSwayMotion("test", roll=[SineAxis(math.radians(4.0), 0.3)], pitch=[SineAxis(math.radians(3.0), 0.2, 1.0)],
                          yaw=[SineAxis(math.radians(30.0), 0.1)], yaw0_rad=math.radians(50.0))
@@ -185,7 +186,7 @@ def test_ardupilot_core_searches_requests_and_judges_health_as_ap_mount() -> Non
         now = k * 0.01
         if k % 100 == 0:
             peer.handle(hb, now)
-        sent += [(now, m) for m in peer.tick(now)]
+        sent += [(now, m) for m in peer.tick(now) if not isinstance(m, Forwarded)]  # its own, not routed ones
     requests = [t for t, m in sent if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_REQUEST_MESSAGE]
     # nothing in the first 10 s, then once a second (unanswered), to (1, 154), param1 = 283
     assert requests and requests[0] >= 10.0 and len(requests) == 3

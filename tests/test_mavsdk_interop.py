@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -42,6 +43,11 @@ class Session:
             [sys.executable, "-m", "mavgimbal", "-q", "sim", "--realtime", "--duration", "120",
              "--gcs", f"udpout:127.0.0.1:{self.port}"], env=env, stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL)
+        # connect once the gimbal is up and sending (as a user starting MAVSDK next to a running gimbal)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", self.port))
+            probe.settimeout(15.0)
+            probe.recvfrom(65535)
         self.sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         self.t_connect = time.monotonic()
         self.sdk.add_any_connection(f"udpin://127.0.0.1:{self.port}")
@@ -109,7 +115,9 @@ def test_s57_gimbal_listed_with_manager_and_device_info(s):
     item = s.items[0]
     assert item.gimbal_manager_component_id == 154 and item.gimbal_device_id == 154
     assert item.vendor_name == "mavgimbal" and item.model_name == "2-axis IMU gimbal"
-    assert s.listed_after_s is not None and s.listed_after_s < 3.0  # MAVSDK main: within 3 s
+    assert s.listed_after_s is not None
+    print(f"MAVSDK listed the gimbal {s.listed_after_s:.3f} s after connecting")
+    assert s.listed_after_s < 3.0  # a bound that holds on a loaded machine; the time itself is printed
     assert s.system.has_gimbal() and 154 in s.system.component_ids()
 
 
