@@ -107,6 +107,8 @@ class IdentityView(Protocol):
     @property
     def component_id(self) -> int: ...
 
+    def addresses_us(self, target_system: int, now_s: float) -> bool: ...
+
 
 @dataclass(frozen=True, slots=True)
 class FixedIdentity:
@@ -114,6 +116,9 @@ class FixedIdentity:
 
     system_id: int = 0
     component_id: int = mavlink.MAV_COMP_ID_GIMBAL
+
+    def addresses_us(self, target_system: int, now_s: float) -> bool:
+        return target_system == 0 or self.system_id == 0 or target_system == self.system_id
 
 
 # ---------------------------------------------------------------- flag names (pymavlink's enums)
@@ -403,11 +408,11 @@ class GimbalProtocol:
         if mid == ID_COMMAND_INT:
             return self._on_command(msg, now_s, link_name, True)
         if mid in STREAMED_SETPOINT_IDS:
-            if self.is_manager and self._for_us(msg):
+            if self.is_manager and self._for_us(msg, now_s):
                 self._on_stream(msg, now_s)
             return []
         if mid == ID_DEVICE_SET_ATTITUDE:
-            if self._for_us(msg):
+            if self._for_us(msg, now_s):
                 return self._on_device_set_attitude(msg, now_s)
             return []
         if mid == ID_MANAGER_STATUS and self.is_manager:
@@ -417,10 +422,10 @@ class GimbalProtocol:
                                      " reports GIMBAL_MANAGER_STATUS for our device")
         return []
 
-    def _for_us(self, msg: Any) -> bool:
+    def _for_us(self, msg: Any, now_s: float) -> bool:
         tsys = msg.target_system
         tcomp = msg.target_component
-        if (tsys and self.own_system and tsys != self.own_system) or \
+        if (tsys and not self.identity.addresses_us(tsys, now_s)) or \
                 (tcomp and tcomp != self.own_component):
             self.counters["not_for_us"] += 1
             return False
@@ -440,7 +445,7 @@ class GimbalProtocol:
 
     def _on_command(self, msg: Any, now_s: float, link: str | None, is_int: bool) -> list[Outgoing]:
         tsys, tcomp = msg.target_system, msg.target_component
-        if (tsys and self.own_system and tsys != self.own_system) or \
+        if (tsys and not self.identity.addresses_us(tsys, now_s)) or \
                 (tcomp and tcomp != self.own_component):
             self.counters["not_for_us"] += 1
             return []
@@ -685,7 +690,7 @@ class GimbalProtocol:
             self.counters["denied_invalid"] += 1
             return R_DENIED, []
         pos = self._vehicle.position if self._vehicle is not None else None
-        if pos is None or not self._heading_known or (relative and pos.home_alt_m is None):
+        if pos is None or not self._heading_known or (relative and not math.isfinite(pos.relative_alt_m)):
             return R_TEMP_REJECTED, []
         if self._roi is None:
             self._manual_sp = self._sp
@@ -712,9 +717,9 @@ class GimbalProtocol:
             return None
         lat, lon, alt, relative = self._roi
         if relative:
-            if pos.home_alt_m is None:
+            if not math.isfinite(pos.relative_alt_m):
                 return None
-            target_amsl = alt + pos.home_alt_m
+            target_amsl = alt + pos.alt_m - pos.relative_alt_m  # home = alt - relative_alt
         else:
             target_amsl = alt
         dn = (lat - pos.lat_deg) * DEG * EARTH_RADIUS_M

@@ -7,10 +7,11 @@ One `update` per IMU sample (819.2 Hz):
    accelerometer, and the bias-corrected gyro rate. The default is `estimation.DEFAULT`; `gyro` is
    plain gyro integration, kept for comparison (bench/bench_closed_loop.py compares them all).
 2. **Carrier fusion**: the autopilot's attitude and body rates (`CarrierState`, from
-   AUTOPILOT_STATE_FOR_GIMBAL_DEVICE or ATTITUDE, whichever the link has) are time-aligned: the link
-   puts each message's own timestamp on our clock (`t_s`), and the stabilizer extrapolates rates and
-   heading from `t_s` to the IMU sample's time with the rate of change seen between the last two
-   messages. Data older than `carrier_timeout_s` (0.5 s, protocol §14 H 55) is stale: feedforward off,
+   AUTOPILOT_STATE_FOR_GIMBAL_DEVICE or ATTITUDE, whichever the autopilot sends) are time-aligned: the
+   vehicle module puts each message's own timestamp on our clock (`t_s`), and the stabilizer
+   extrapolates rates and heading from `t_s` to the IMU sample's time with the rate of change seen
+   between the last two messages. The vehicle module publishes no attitude once its data is stale
+   (`link.carrier_timeout_s`, 0.5 s, protocol §14 H 55); then feedforward is off,
    earth-frame yaw unavailable (the camera's earth yaw is then dead-reckoned from the gyro so a locked
    yaw keeps its line of sight), and stabilization goes on from the IMU alone.
 3. **Joint angles** θh, θp from the motor backend where it knows them (encoders, servo positions),
@@ -75,8 +76,6 @@ CONFIG: Section = {
     "max_joint_rate_dps": Key(400.0, "largest joint rate commanded to the motors", float, min=1.0, max=3000.0),
     "control_divisor": Key(1, "run the control loops on every n-th IMU sample (estimator: every sample)", int,
                            min=1, max=64),
-    "carrier_timeout_s": Key(0.5, "autopilot data older than this is not used (feedforward off, no earth yaw)",
-                             float, min=0.05, max=10.0),
     "feedforward": Key(True, "use the autopilot's carrier rates as feedforward (eq. 15-16)"),
     "estimator": Key(estimation.DEFAULT, "attitude estimator (mavgimbal.estimation; its parameters are the "
                      "section estimator.<name>): " + ", ".join(estimation.ESTIMATORS) + "; gyro = gyro "
@@ -120,7 +119,6 @@ class StabilizerParams:
     max_rate_dps: float = 120.0
     max_joint_rate_dps: float = 400.0
     control_divisor: int = 1
-    carrier_timeout_s: float = 0.5
     feedforward: bool = True
     estimator: str = estimation.DEFAULT
     imu_lever_arm_m: tuple[float, float, float] | list[float] = (0.04, 0.0, 0.07)
@@ -239,7 +237,7 @@ class Stabilizer:
 
         Sets `fresh` and `heading_rad` (None when stale) as a side effect.
         """
-        if carrier is None or now_s - carrier.t_s > self.p.carrier_timeout_s:
+        if carrier is None:
             self.fresh = False
             self.heading_rad = None
             return None
@@ -471,7 +469,7 @@ class Stabilizer:
         est = self.attitude
         roll, pitch = est.roll_rad, est.pitch_rad
         jp, jy = joints_rad if joints_rad is not None else self.joints_rad
-        fresh = carrier is not None and now_s - carrier.t_s <= self.p.carrier_timeout_s
+        fresh = carrier is not None
         heading = self.heading_rad if fresh else None
         heading_rate = self._heading_rate if fresh and carrier is not None and \
             math.isfinite(carrier.heading_rate_rad_s) else None

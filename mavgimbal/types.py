@@ -95,7 +95,7 @@ class VehiclePosition:
     lat_deg: float
     lon_deg: float
     alt_m: float  # above mean sea level
-    home_alt_m: float | None = None  # home's altitude above mean sea level (alt - relative_alt), if known
+    relative_alt_m: float = float("nan")  # above home (the home altitude is alt_m - relative_alt_m)
 
 
 @dataclass(frozen=True, slots=True)

@@ -4,10 +4,11 @@ in mode B, configured as docs/bench_bringup.md says for the tester (`link.system
 `protocol.status_yaw_frame: earth`).
 
 What the real tester does, and so does this emulation: it is the *autopilot* (MAVSDK usage type
-autopilot, system id 33, component 1) on the gimbal's autopilot link; a sender thread sends, every
-50 ms, AUTOPILOT_STATE_FOR_GIMBAL_DEVICE (broadcast, ``time_boot_us = 0``: no timestamp) with the
-vehicle's attitude and GIMBAL_DEVICE_SET_ATTITUDE (broadcast) with the *legacy* flags (ROLL_LOCK |
-PITCH_LOCK, + YAW_LOCK for lock) and the current setpoint (NaN angles → NaN quaternion for rate
+autopilot, system id 33, component 1) on the gimbal's autopilot link, with MAVSDK's 1 Hz HEARTBEAT
+(MAV_AUTOPILOT_GENERIC); a sender thread sends, every 50 ms, AUTOPILOT_STATE_FOR_GIMBAL_DEVICE
+(broadcast, ``time_boot_us = 0``: no timestamp) with the vehicle's attitude and
+GIMBAL_DEVICE_SET_ATTITUDE (broadcast) with the *legacy* flags (ROLL_LOCK | PITCH_LOCK, + YAW_LOCK for
+lock) and the current setpoint (NaN angles → NaN quaternion for rate
 stages); it reads the camera's attitude from GIMBAL_DEVICE_ATTITUDE_STATUS as Euler angles (earth
 frame: in follow mode it expects the setpoint plus the vehicle's yaw). Stages: device information
 within 2 s; yaw near 0; sysid/compid/targets/HEARTBEAT type; pitch angles; yaw follow; yaw lock after
@@ -75,7 +76,12 @@ class DeviceTester:
                         self.infos.append(msg)
 
     def _send(self) -> None:
+        next_heartbeat = 0.0
         while not self.stop.is_set():
+            if self.peer.dest is not None and time.monotonic() >= next_heartbeat:
+                next_heartbeat = time.monotonic() + 1.0
+                self.peer.send(m.MAVLink_heartbeat_message(m.MAV_TYPE_GENERIC, m.MAV_AUTOPILOT_GENERIC, 0, 0,
+                                                           m.MAV_STATE_ACTIVE, 3))
             if self.sending.is_set() and self.peer.dest is not None:
                 with self.lock:
                     yaw = self.vehicle_yaw_deg
