@@ -273,7 +273,8 @@ class GimbalProtocol:
         self._manual_sp: GimbalSetpoint | None = None  # what ROI_NONE returns to
         self._roi: tuple[float, float, float, bool] | None = None  # lat, lon, alt, alt relative to home
         self._next_roi_update = 0.0
-        self._vehicle: VehicleState | None = None
+        self.vehicle = VehicleState(t_s=0.0)  # the autopilot as the vehicle module last published it
+        self._vehicle_set = False
         # streams: the configured intervals, and per link the ones that link asked for
         self.default_interval = {ID_DEVICE_ATTITUDE_STATUS: int(round(1e6 / cfg["status_rate_hz"]))}
         if self.is_manager:
@@ -344,7 +345,7 @@ class GimbalProtocol:
             last = self._last_284_s
             if last is None or now_s - last > float(self.cfg["no_manager_timeout_s"]):
                 return True
-            vehicle_sys = self._vehicle.system_id if self._vehicle is not None else 0
+            vehicle_sys = self.vehicle.system_id
             sysid = int(self.cfg["manager_system_id"]) or vehicle_sys or self.own_system
             return src == (sysid, int(self.cfg["manager_component_id"]))
         return self._in_control(src)
@@ -363,7 +364,8 @@ class GimbalProtocol:
     def set_vehicle(self, vehicle: VehicleState) -> None:
         """The autopilot's latest state (position and heading for ROI, earth-frame yaw; the id of the
         manager in mode B). Called by the app before each `handle` pass."""
-        self._vehicle = vehicle
+        self.vehicle = vehicle
+        self._vehicle_set = True
         self._heading_known = vehicle.heading_rad is not None
 
     @property
@@ -689,7 +691,7 @@ class GimbalProtocol:
                 not -90.0 <= lat <= 90.0 or not -180.0 <= lon <= 180.0 or not -1e4 < alt < 1e5:
             self.counters["denied_invalid"] += 1
             return R_DENIED, []
-        pos = self._vehicle.position if self._vehicle is not None else None
+        pos = self.vehicle.position
         if pos is None or not self._heading_known or (relative and not math.isfinite(pos.relative_alt_m)):
             return R_TEMP_REJECTED, []
         if self._roi is None:
@@ -712,7 +714,7 @@ class GimbalProtocol:
     def roi_angles(self) -> tuple[float, float] | None:
         """(pitch, earth yaw) in rad towards the ROI from the vehicle's position (flat earth: the
         ROI is within camera range)."""
-        pos = self._vehicle.position if self._vehicle is not None else None
+        pos = self.vehicle.position
         if self._roi is None or pos is None:
             return None
         lat, lon, alt, relative = self._roi
@@ -803,7 +805,7 @@ class GimbalProtocol:
                 self._second_manager(now, f"component {src[0]}/{src[1]} sends GIMBAL_DEVICE_SET_ATTITUDE"
                                      " to us")
             return []
-        vehicle_sys = self._vehicle.system_id if self._vehicle is not None else 0
+        vehicle_sys = self.vehicle.system_id
         msys = self.cfg["manager_system_id"] or vehicle_sys or self.own_system
         if src[1] != self.cfg["manager_component_id"] or (msys and src[0] != msys):
             self.counters["device_setpoints_ignored"] += 1
@@ -848,7 +850,7 @@ class GimbalProtocol:
         out: list[Outgoing] = []
         if state is not None:
             self._last_state = state
-            if self._vehicle is None:  # no vehicle module: the stabilizer's view of the heading
+            if not self._vehicle_set:  # no vehicle module: the stabilizer's view of the heading
                 self._heading_known = state.vehicle_heading_rad is not None
         if self._roi is not None and now_s >= self._next_roi_update:
             self._update_roi(now_s)

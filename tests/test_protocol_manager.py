@@ -441,9 +441,9 @@ def test_s38_neutral_and_retract(mode):
 
 
 def _vehicle(t: float, lat_deg: float = 47.3977) -> VehicleState:
-    """The autopilot as the vehicle module publishes it: heading north, 500 m AMSL, home 480 m."""
+    """The autopilot as the vehicle module publishes it: heading north, 500 m AMSL, 20 m above home (480 m)."""
     att = CarrierState(t, t, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0, "ATTITUDE")
-    return VehicleState(t, 1, 1, "autopilot", att, VehiclePosition(t, lat_deg, 8.5455, 500.0, 480.0))
+    return VehicleState(t, 1, 1, "autopilot", att, VehiclePosition(t, lat_deg, 8.5455, 500.0, 20.0))
 
 
 def _with_position(p: GimbalProtocol, t: float = 0.5) -> None:

@@ -20,7 +20,7 @@ from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
 from mavgimbal.link import Link, memory_pipe
 from mavgimbal.mavlink_dialect import mavlink, mavutil
 from mavgimbal.setpoints import SetpointShaper
-from mavgimbal.types import SetpointMode, VehicleState, YawFrame
+from mavgimbal.types import SetpointMode, YawFrame
 from tests.mavpeer import GimbalSide, gimbal_state
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -83,10 +83,8 @@ def test_replayed_ardupilot_session_in_mode_b():
         while last_step + dt <= t_abs:
             last_step += dt
             clock.advance_to(last_step)
-            carrier = link.carrier_state()
+            carrier = side.carrier()  # the vehicle module's view, as the protocol gets it
             state["heading"] = None if carrier is None else carrier.heading_rad
-            proto.set_vehicle(VehicleState(last_step, link.system_id if link.system_id_known else 0, 1,
-                                           "autopilot", carrier))
             side.step()
             shaper.update(proto.setpoint, last_step, dt, camera_pitch_rad=shaper.pitch_rad,
                           camera_yaw_vehicle_rad=0.0, frame_pitch_rad=shaper.pitch_rad, frame_yaw_rad=0.0,
