@@ -28,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mavgimbal",
         description="Drift-compensated two-axis camera gimbal that speaks MAVLink Gimbal Protocol v2. "
-        "Without a command it runs the simulated gimbal (`mavgimbal sim`).")
+        "Without a command it runs the simulated gimbal (mavgimbal sim).")
     parser.add_argument("--version", action="version", version=f"mavgimbal {__version__}")
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")

@@ -19,7 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("run", help="run on the companion computer with the real IMU and autopilot",
                               description="Run the gimbal on hardware: ADIS16350 on SPI, the autopilot on a "
                               "MAVLink connection, servo outputs through the autopilot.")
-    p.add_argument("--config", metavar="FILE", help="YAML config (see `mavgimbal config --default`)")
+    p.add_argument("--config", metavar="FILE", help="YAML config (see: mavgimbal config --default)")
     p.set_defaults(func=run)
 
 

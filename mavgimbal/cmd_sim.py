@@ -52,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--autopilot-wait", type=float, default=10.0, metavar="S",
                    help="with --autopilot: give up (exit 1) when no autopilot has been heard after this long "
                    "(default 10 s)")
-    p.add_argument("--config", metavar="FILE", help="YAML config (see `mavgimbal config --default`)")
+    p.add_argument("--config", metavar="FILE", help="YAML config (see: mavgimbal config --default)")
     p.set_defaults(func=run)
 
 

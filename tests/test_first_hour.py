@@ -151,3 +151,20 @@ def test_realtime_summary_scores_the_target_a_ground_station_commanded() -> None
     assert summary["los_error_deg"]["pitch"]["rms"] < 15.0, summary["los_error_deg"]
     assert summary["los_error_deg"]["heading"]["rms"] < 10.0, summary["los_error_deg"]
     assert time.monotonic() - t_point < 60
+
+
+@pytest.mark.parametrize("command", ["sim", "run", "config"])
+def test_help_is_plain_text(command: str) -> None:
+    result = run_cli(command, "--help")
+    assert result.returncode == 0
+    assert "`" not in result.stdout and "``" not in result.stdout and ":func:" not in result.stdout
+
+
+def test_a_static_tilt_is_not_carrier_motion() -> None:
+    import json
+
+    # experiment 1: a still carrier at roll -1.5°, pitch 2°, heading 30°
+    result = run_cli("sim", "--scenario", "experiment1", "--duration", "4", "--json", timeout=120)
+    assert result.returncode == 0, result.stderr
+    motion = json.loads(result.stdout)["carrier_motion_rms_deg"]
+    assert all(v < 0.05 for v in motion.values()), motion
