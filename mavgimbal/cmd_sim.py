@@ -11,6 +11,7 @@ from typing import Any
 
 from mavgimbal import config, service
 from mavgimbal.cmd_config import report_config_error
+from mavgimbal.link import connection_problem
 from mavgimbal.schema import ConfigError
 
 
@@ -161,6 +162,10 @@ def argument_problem(args: argparse.Namespace, cfg: dict[str, Any]) -> str | Non
     problem = _sway_problem(sways, float(cfg["imu"]["gyro_range_dps"]))
     if problem:
         return problem
+    for option, conn in (("--gcs", args.gcs), ("--autopilot", args.autopilot)):
+        problem = connection_problem(conn) if conn else None
+        if problem:
+            return f"{option}: {problem}"
     return _autopilot_option_problem(args)
 
 

@@ -75,6 +75,8 @@ def test_a_good_file_with_existing_paths_checks_ok(tmp_path: Path) -> None:
     (["sim", "--duration", "inf"], "--duration inf: must be within"),
     (["sim", "--duration", "100000"], "--duration 100000: must be within"),
     (["sim", "--autopilot", "udpin:127.0.0.1:14560", "--autopilot-wait", "-1"], "--autopilot-wait -1: must be"),
+    (["sim", "--realtime", "--gcs", "udpout:127.0.0.1"], "--gcs: udpout:127.0.0.1: expected HOST:PORT"),
+    (["sim", "--autopilot", "tcp:localhost:99999"], "--autopilot: tcp:localhost:99999: port 99999 out of range"),
 ])
 def test_out_of_range_options_are_named_before_any_work(args: list[str], message: str) -> None:
     result = run_cli(*args, timeout=60)
