@@ -416,7 +416,8 @@ class Simulation:
             # about the carrier's mean attitude: a static tilt is not motion the gimbal isolates
             "carrier_motion_rms_deg": {axis: deg(s.std()) for axis, s in self.carrier_stats.items()},
             "final": {"camera_pitch_deg": self.last_camera_deg[0], "camera_yaw_deg": self.last_camera_deg[1],
-                      "joint_pitch_deg": deg(joints[0]), "joint_yaw_deg": deg(joints[1])},
+                      "joint_pitch_deg": deg(joints[0]), "joint_yaw_deg": deg(joints[1]),
+                      "los_error_pitch_deg": self.last_error_deg[0], "los_error_heading_deg": self.last_error_deg[1]},
             "cycles": self.app.cycles,
             "imu_faults": dict(self.app.imu_faults),
             "imu_retries": self.app.imu_retries,

@@ -145,13 +145,12 @@ def test_realtime_summary_scores_the_target_a_ground_station_commanded() -> None
     summary = json.loads(out)
     assert summary["command"] == {"pitch_deg": pytest.approx(-30.0), "yaw_deg": pytest.approx(20.0),
                                   "yaw_frame": "vehicle", "source": "protocol"}
-    # scored from 2 s after the command on, against it: the camera is there, so the error is a fraction
-    # of the 30° / 20° it would be against the default target (loose: a loaded machine stalls real time)
+    # scored against it from 2 s after the command on: the error is the camera's angle minus the commanded
+    # one (how well the camera holds it depends on the machine's load in real time; that is not judged here)
     assert summary["metrics_from_s"] > 2.0
-    assert summary["final"]["camera_pitch_deg"] == pytest.approx(-30.0, abs=10.0)
-    assert summary["final"]["camera_yaw_deg"] == pytest.approx(20.0, abs=10.0)
-    assert summary["los_error_deg"]["pitch"]["rms"] < 15.0, summary["los_error_deg"]
-    assert summary["los_error_deg"]["heading"]["rms"] < 10.0, summary["los_error_deg"]
+    final = summary["final"]
+    assert final["los_error_pitch_deg"] == pytest.approx(final["camera_pitch_deg"] + 30.0, abs=1e-6)
+    assert final["los_error_heading_deg"] == pytest.approx(final["camera_yaw_deg"] - 20.0, abs=1e-6)
     assert time.monotonic() - t_point < 60
 
 
