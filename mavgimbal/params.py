@@ -86,7 +86,7 @@ PARAMETER_KEYS: tuple[tuple[str, str, str], ...] = (
     ("GMB_MAX_JRATE", "stabilizer", "max_joint_rate_dps"),
     ("GMB_CTRL_DIV", "stabilizer", "control_divisor"),
     ("GMB_FF_EN", "stabilizer", "feedforward"),
-    ("GMB_CAR_TMO", "stabilizer", "carrier_timeout_s"),
+    ("GMB_CAR_TMO", "link", "carrier_timeout_s"),
     ("GMB_PITCH_MIN", "stabilizer", "pitch_min_deg"),
     ("GMB_PITCH_MAX", "stabilizer", "pitch_max_deg"),
     ("GMB_YAW_MIN", "stabilizer", "yaw_min_deg"),
@@ -582,9 +582,10 @@ def _deep_merge(base: Any, over: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def make_parameter_service(cfg: dict[str, Any], *, protocol: Any, stabilizer: Any,
-                           own_component: int) -> ParameterService:
-    """The service wired to the app's owners: the stabilizer (gains, limits, slews, its estimator) and the
-    protocol (stream rates, status frame, and the limits it reports)."""
+                           own_component: int, vehicle: Any = None) -> ParameterService:
+    """The service wired to the app's owners: the stabilizer (gains, limits, slews, its estimator), the
+    protocol (stream rates, status frame, and the limits it reports) and the vehicle (the staleness of
+    the autopilot's data)."""
     from mavgimbal import config as config_mod
     from mavgimbal.estimation import ESTIMATORS
 
@@ -606,6 +607,8 @@ def make_parameter_service(cfg: dict[str, Any], *, protocol: Any, stabilizer: An
         return lambda section: stabilizer.apply_estimator_config(kind, section)
 
     appliers: dict[str, Applier] = {"stabilizer": apply_stabilizer, "protocol": apply_protocol}
+    if vehicle is not None:
+        appliers["link"] = vehicle.apply_config
     appliers.update({f"estimator.{kind}": estimator_applier(kind) for kind in ESTIMATORS})
     return ParameterService(cfg, config_mod.SCHEMA, own_system=lambda: protocol.own_system,
                             own_component=own_component, appliers=appliers, authority=protocol,

@@ -422,6 +422,7 @@ class Simulation:
             "imu_faults": dict(self.app.imu_faults),
             "imu_retries": self.app.imu_retries,
             "links": {name: link.stats() for name, link in self.app.links.items()},
+            "vehicle": self.app.vehicle.stats(),
         }
         if self.options.realtime:
             hist = self.periods
