@@ -11,6 +11,7 @@ from typing import Any
 
 from mavgimbal import config, service
 from mavgimbal.cmd_config import report_config_error
+from mavgimbal.link import connection_problem
 from mavgimbal.schema import ConfigError
 
 
@@ -52,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--autopilot-wait", type=float, default=10.0, metavar="S",
                    help="with --autopilot: give up (exit 1) when no autopilot has been heard after this long "
                    "(default 10 s)")
-    p.add_argument("--config", metavar="FILE", help="YAML config (see `mavgimbal config --default`)")
+    p.add_argument("--config", metavar="FILE", help="YAML config (see: mavgimbal config --default)")
     p.set_defaults(func=run)
 
 
@@ -161,6 +162,10 @@ def argument_problem(args: argparse.Namespace, cfg: dict[str, Any]) -> str | Non
     problem = _sway_problem(sways, float(cfg["imu"]["gyro_range_dps"]))
     if problem:
         return problem
+    for option, conn in (("--gcs", args.gcs), ("--autopilot", args.autopilot)):
+        problem = connection_problem(conn) if conn else None
+        if problem:
+            return f"{option}: {problem}"
     return _autopilot_option_problem(args)
 
 
