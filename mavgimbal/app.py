@@ -173,10 +173,14 @@ class LinkService:
         self.protocol = protocol
         self.params = params  # the MAVLink parameter service (mavgimbal.params), sees messages first
         self.handler_errors: collections.Counter[str] = collections.Counter()  # by message type
+        self._published: VehicleState | None = None  # the value last handed to the protocol
 
     def service(self, now_s: float) -> None:
         protocol, vehicle, links, params = self.protocol, self.vehicle, self.links, self.params
-        protocol.set_vehicle(vehicle.state(now_s))
+        state = vehicle.state(now_s)
+        if state is not self._published:  # one value per change (`Vehicle.state`): hand on each once
+            self._published = state
+            protocol.set_vehicle(state)
         for name, link in links.items():
             for msg in link.poll():
                 try:
@@ -248,23 +252,25 @@ class GimbalApp:
         return self.vehicle.state(self.clock.now_s()).attitude
 
     def step(self) -> ImuSample | ImuFault:
-        now = self.clock.now_s()
+        clock, protocol = self.clock, self.protocol
+        now = clock.now_s()
         self.cycles += 1
         if self.cycles % LINK_SERVICE_DIVISOR == 1:
             self.mavlink.service(now)
         result = self.imu.read_sample()
-        read_done_s = self.clock.now_s()
+        read_done_s = clock.now_s()
         carrier = self.vehicle.state(read_done_s).attitude
         joints = self.motors.joint_angles_rad()
-        setpoint = self.protocol.setpoint
+        setpoint = protocol.setpoint
         if isinstance(result, ImuSample):
             # silence is measured from the end of the last good read to the start of an empty one: not
             # from the cycle's start (servicing the links may take a while on a busy machine), nor from
             # the read's own timestamp, taken before a transfer that may be delayed
             self._last_sample_s = read_done_s
-            if self.imu_failure and self._last_fault is not None:
-                log.info("IMU recovered after %s", self._last_fault.kind.value)
-            self.imu_failure = GimbalDeviceError.NONE
+            if self.imu_failure:
+                if self._last_fault is not None:
+                    log.info("IMU recovered after %s", self._last_fault.kind.value)
+                self.imu_failure = GimbalDeviceError.NONE
             self._last_fault = None
             self.motors.command(self.stabilizer.update(result, setpoint, carrier, joints))
         else:
@@ -272,9 +278,14 @@ class GimbalApp:
         if now >= self._next_state_s or self._state is None:
             self._next_state_s = now + STATE_PERIOD_S
             self._state = self.stabilizer.state(now, setpoint, carrier, joints, self.imu_failure)
-        route(self.links, self.protocol.tick(now, self._state))
-        if self.params is not None:
-            route(self.links, self.params.tick(now))
+        out = protocol.tick(now, self._state)
+        if out:
+            route(self.links, out)
+        params = self.params
+        if params is not None:
+            out = params.tick(now)
+            if out:
+                route(self.links, out)
         return result
 
     def _on_fault(self, fault: ImuFault, now_s: float) -> None:

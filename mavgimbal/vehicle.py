@@ -286,6 +286,10 @@ class Vehicle:
         self._unknown_time_logged: set[str] = set()
         self._state = VehicleState(t_s=0.0)
         self._state_key: tuple[Any, ...] = ()
+        # `state` is read every control cycle but changes only when a message is taken in or a source
+        # goes stale: between those times the last value stands without being re-derived
+        self._state_from_s = math.inf
+        self._state_until_s = -math.inf
 
     def apply_config(self, link_cfg: Mapping[str, Any]) -> None:
         """New values of the ``link`` section (a MAVLink PARAM_SET): the timeouts apply at once."""
@@ -293,6 +297,7 @@ class Vehicle:
         self.carrier_timeout_s = float(self.cfg["carrier_timeout_s"])
         self.position_timeout_s = float(self.cfg["position_timeout_s"])
         self.lost_after_s = float(self.cfg["autopilot_lost_s"])
+        self._state_until_s = -math.inf
 
     # ------------------------------------------------------------ the trust filter
 
@@ -324,6 +329,7 @@ class Vehicle:
         if not trusted:
             self._refuse(msg, link_name, src)
             return False
+        self._state_until_s = -math.inf  # what `state` publishes may change
         if mid == MSG_AUTOPILOT_STATE:
             self._on_286(msg, now_s)
         elif mid == MSG_ATTITUDE or mid == MSG_ATTITUDE_QUATERNION:
@@ -374,6 +380,7 @@ class Vehicle:
 
     def _forget(self) -> None:
         self.autopilot = None
+        self._state_until_s = -math.inf
         self._hb_since_s = None
         self._next_request_s = None
         self._att286 = self._att_fallback = None
@@ -482,12 +489,23 @@ class Vehicle:
 
     def state(self, now_s: float) -> VehicleState:
         """The vehicle now: attitude and position None when unknown or stale (arrived too long ago)."""
+        if self._state_from_s <= now_s <= self._state_until_s:
+            return self._state  # no message taken in and nothing gone stale since it was derived
         att = self._attitude(now_s)
         pos = self._position
         if pos is not None and now_s - pos.t_s > self.position_timeout_s:
             pos = None
+        # the value holds until the first source that is fresh now goes stale
+        until = math.inf
+        timeout = self.carrier_timeout_s
+        for s in (self._att286, self._att_fallback):
+            if s is not None and now_s - s.received_s <= timeout:
+                until = min(until, s.received_s + timeout)
+        if pos is not None:
+            until = min(until, pos.t_s + self.position_timeout_s)
+        self._state_from_s, self._state_until_s = now_s, until
         key = (att, pos, self.autopilot)
-        if key == self._state_key:  # called every control cycle: one value per change
+        if key == self._state_key:  # one value per change
             return self._state
         self._state_key = key
         carrier = None

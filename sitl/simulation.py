@@ -31,7 +31,7 @@ from mavgimbal.clock import MonotonicClock, SimClock
 from mavgimbal.gimbal_protocol import ProtocolMode
 from mavgimbal.link import LinkError, Transport, memory_pipe, open_transport
 from mavgimbal.rotations import wrap_pi
-from mavgimbal.types import SetpointMode, YawFrame
+from mavgimbal.types import GimbalSetpoint, SetpointMode, YawFrame
 from sitl.adis16350 import SimulatedAdis16350
 from sitl.autopilot import SimulatedAutopilot
 from sitl.autopilot_motion import AutopilotMotion
@@ -232,6 +232,7 @@ class Simulation:
         self.last_error_rad = (0.0, 0.0)
         self._carrier_snaps = 0
         self._follows_autopilot = isinstance(self.motion, AutopilotMotion)
+        self._followed_setpoint: GimbalSetpoint | None = None
 
     # ------------------------------------------------------------------ one step
 
@@ -251,6 +252,9 @@ class Simulation:
         autopilot, by its gimbal manager. The line-of-sight statistics restart `settle_s` after each
         change of target, so they score the target the gimbal was actually commanded."""
         sp = self.app.protocol.setpoint
+        if sp is self._followed_setpoint:  # a frozen value: the same one sets the same target
+            return
+        self._followed_setpoint = sp
         before = (self.target_pitch_deg, self.target_yaw_deg, self.target_yaw_earth)
         if sp.mode is SetpointMode.NEUTRAL:
             target = (0.0, 0.0, False)
