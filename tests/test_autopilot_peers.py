@@ -191,7 +191,7 @@ def test_bad_autopilot_connection_is_one_line_error() -> None:
     proc = subprocess.run([sys.executable, "-m", "mavgimbal", "sim", "--autopilot", "udpin:127.0.0.1:99999",
                            "--mode", "device", "--duration", "1"], capture_output=True, text=True, timeout=30,
                           env=cli_env(), cwd=REPO)
-    assert proc.returncode == 1
+    assert proc.returncode == 2  # a malformed connection string is a usage error, found before any work
     assert proc.stderr.strip().count("\n") == 0 and "udpin:127.0.0.1:99999" in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == ""
 
