@@ -26,6 +26,9 @@ log = logging.getLogger("mavgimbal.app")
 NO_DATA_FAILURE_S = 0.02
 # After this long without a fresh sample the motors hold instead of repeating a stale command.
 HOLD_AFTER_S = 0.1
+# An IMU failed this long cannot be waited out: the motors go OFF (no torque; an ODrive's axes IDLE),
+# so a camera held against the carrier's motion without any sense of its attitude does not fight it.
+OFF_AFTER_S = 1.0
 # GimbalState is rebuilt at most this often: the status streams run at <= 50 Hz.
 STATE_PERIOD_S = 0.01
 # The links are serviced on every n-th cycle (410 Hz at 819.2 Hz): MAVLink's fastest traffic is 50 Hz,
@@ -51,6 +54,7 @@ class GimbalApp:
         self._state: GimbalState | None = None
         self._next_state_s = 0.0
         self._system_id: int | None = None
+        self._last_command = MotorCommand(MotorState.OFF)
 
     def _route(self, outgoing: list[Any]) -> None:
         for out in outgoing:
@@ -100,12 +104,14 @@ class GimbalApp:
                 log.info("IMU recovered after %s", self._last_fault.kind.value)
             self.imu_failure = GimbalDeviceError.NONE
             self._last_fault = None
-            self.motors.command(self.stabilizer.update(result, setpoint, carrier, joints))
+            self._last_command = self.stabilizer.update(result, setpoint, carrier, joints)
+            self.motors.command(self._last_command)
         else:
             self._on_fault(result, now)
         if now >= self._next_state_s or self._state is None:
             self._next_state_s = now + STATE_PERIOD_S
-            self._state = self.stabilizer.state(now, setpoint, carrier, joints, self.imu_failure)
+            self._state = self.stabilizer.state(now, setpoint, carrier, joints,
+                                                self.imu_failure | self.motors.failure_flags())
         self._route(self.protocol.tick(now, self._state))
         return result
 
@@ -117,8 +123,14 @@ class GimbalApp:
                 log.warning("IMU fault: %s %s", fault.kind.value, fault.detail)
             self.imu_failure = fault_failure_flags(fault)
             self._last_fault = fault
-        if silent_s > HOLD_AFTER_S:
+        if silent_s > OFF_AFTER_S and self.imu_failure:
+            self.motors.command(MotorCommand(MotorState.OFF))
+        elif silent_s > HOLD_AFTER_S:
             self.motors.command(MotorCommand(MotorState.HOLD))
+        else:
+            # what the motors are doing anyway; the call lets a backend service its line (an ODrive's
+            # watchdog is fed by the commands)
+            self.motors.command(self._last_command)
 
     def state(self) -> GimbalState | None:
         return self._state

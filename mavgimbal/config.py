@@ -7,8 +7,8 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimator, gimbal_protocol, imu_adis, link, servo_output, stabilizer
-from mavgimbal.schema import ConfigError, Key, Section, defaults, render_default, validate
+from mavgimbal import estimator, gimbal_protocol, imu_adis, link, motors, stabilizer
+from mavgimbal.schema import ConfigError, Section, defaults, render_default, validate
 
 SCHEMA: Section = {
     "link": link.CONFIG,
@@ -16,12 +16,7 @@ SCHEMA: Section = {
     "stabilizer": stabilizer.CONFIG,
     "estimator": estimator.CONFIG,
     "protocol": gimbal_protocol.CONFIG,
-    "motors": {
-        "backend": Key("ardupilot-servo", "where joint commands go on hardware: servo outputs through the "
-                       "autopilot (MAV_CMD_DO_SET_SERVO for ArduPilot, MAV_CMD_DO_SET_ACTUATOR for PX4)", str,
-                       choices=("ardupilot-servo", "px4-actuator")),
-        "servo": servo_output.CONFIG,
-    },
+    "motors": motors.CONFIG,
 }
 
 HEADER = """\
@@ -54,4 +49,6 @@ def load(path: str | Path | None) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError([f"{p}: not valid YAML{where}: {problem}"]) from None
-    return validate(SCHEMA, data)
+    cfg = validate(SCHEMA, data)
+    motors.check(cfg)  # cross-field: the motor line's byte budget, servo ranges vs advertised limits
+    return cfg

@@ -1,7 +1,8 @@
 """The hardware entry: the same `GimbalApp` as in simulation, with the real edges plugged in.
 
 ADIS16350 on spidev, the autopilot (and an optional ground station) on pymavlink connection strings,
-servo outputs through the autopilot, wall-clock time. The loop runs once per IMU sample period; the
+the configured motor backend (an ODrive on its serial line, or servo outputs through the
+autopilot), wall-clock time. The loop runs once per IMU sample period; the
 driver's ND flag tells fresh samples from repeats, so a read that comes early is reported as
 "no new data" and the next cycle takes the sample.
 """
@@ -18,7 +19,7 @@ from mavgimbal.clock import MonotonicClock
 from mavgimbal.gimbal_protocol import GimbalProtocol
 from mavgimbal.imu_adis import AdisError, open_imu
 from mavgimbal.link import LinkError, make_links
-from mavgimbal.motors import MotorCommand, MotorState, hardware_motor_output
+from mavgimbal.motors import MotorLineMissing, make_motor_output, open_motor_transport
 from mavgimbal.stabilizer import Stabilizer, StabilizerParams
 from mavgimbal.types import ImuFault, ImuFaultKind
 
@@ -48,7 +49,15 @@ def build_app(cfg: dict[str, Any], clock: Any, bus: Any = None) -> GimbalApp:
     protocol = GimbalProtocol.from_config(cfg["protocol"], cfg["link"]["system_id"], cfg["link"]["component_id"],
                                           stabilizer_cfg=cfg["stabilizer"])
     stabilizer = Stabilizer(StabilizerParams(**cfg["stabilizer"]), cfg["estimator"])
-    motors = hardware_motor_output(cfg["motors"], clock, autopilot.send, autopilot.system_id)
+    try:
+        motor_line = open_motor_transport(cfg["motors"])
+    except MotorLineMissing as exc:
+        for link in links.values():
+            link.close()
+        raise HardwareMissing(str(exc)) from None
+    motors = make_motor_output(cfg["motors"], clock, transport=motor_line, autopilot_send=autopilot.send)
+    if hasattr(motors, "target_system"):
+        motors.target_system = autopilot.system_id
     return GimbalApp(clock, imu, links, protocol, stabilizer, motors)
 
 
@@ -91,7 +100,7 @@ def run_hardware(cfg: dict[str, Any]) -> int:
     try:
         run_loop(app, clock, period_s, lambda: stop)
     finally:
-        app.motors.command(MotorCommand(MotorState.HOLD))
+        app.motors.close()  # ODrive: axes to IDLE (also after SIGTERM/SIGINT, which end the loop)
         for link in app.links.values():
             link.close()
     return 0

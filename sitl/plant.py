@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from mavgimbal.motors import MotorCommand, MotorState
 from mavgimbal.rotations import Mat3, Vec3
-from mavgimbal.types import GRAVITY_M_S2
+from mavgimbal.types import GRAVITY_M_S2, GimbalDeviceError
 from sitl.motion import CarrierTruth
 
 
@@ -57,6 +58,17 @@ class PlantParams:
     encoder_lsb_rad: float = 2.0 * math.pi / 16384.0  # 14-bit magnetic encoders
 
 
+class JointDriver(Protocol):
+    """A motor driver on one joint (the ODrive twin's axes): the joint rate after one step.
+
+    `other_accel_rad_s2` is everything but the motor: friction / inertia minus the carrier's angular
+    acceleration about the joint axis. A driver that applies no torque returns
+    ``rate + dt_s * other_accel_rad_s2``."""
+
+    def joint_rate(self, rate_rad_s: float, angle_rad: float, inertia_kg_m2: float, other_accel_rad_s2: float,
+                   dt_s: float) -> float: ...
+
+
 @dataclass(frozen=True, slots=True)
 class PlantTruth:
     """What the plant produces each step: the IMU's true inputs and the camera's true attitude."""
@@ -76,6 +88,8 @@ class GimbalPlant:
         self.command = MotorCommand(MotorState.OFF)
         self.at_pitch_stop = False
         self.at_yaw_stop = False
+        # None: the ideal driver below follows `command`; else (pitch, yaw) drivers (a simulated ODrive)
+        self.drivers: tuple[JointDriver, JointDriver] | None = None
 
     def _rate_command(self, rate_cmd: float, angle: float) -> float | None:
         """The joint-rate target of the motor driver's velocity loop, None when it applies no torque."""
@@ -119,10 +133,19 @@ class GimbalPlant:
         # carrier rate along the pitch axis (heading frame y) and its derivative
         c_pitch_dot = -ax * sh + ay * ch - self.yaw_rate_rad_s * (wx * ch + wy * sh)
         cmd = self.command
-        self.pitch_rate_rad_s = self._joint_rate(self.pitch_rate_rad_s, self.pitch_rad, cmd.pitch_joint_rate_rad_s,
-                                                 p.pitch_inertia_kg_m2, c_pitch_dot, dt_s)
-        self.yaw_rate_rad_s = self._joint_rate(self.yaw_rate_rad_s, self.yaw_rad, cmd.yaw_joint_rate_rad_s,
-                                               p.yaw_inertia_kg_m2, az, dt_s)
+        drivers = self.drivers
+        if drivers is not None:
+            fp = self._friction(self.pitch_rate_rad_s) / p.pitch_inertia_kg_m2 - c_pitch_dot
+            fy = self._friction(self.yaw_rate_rad_s) / p.yaw_inertia_kg_m2 - az
+            self.pitch_rate_rad_s = drivers[0].joint_rate(self.pitch_rate_rad_s, self.pitch_rad,
+                                                          p.pitch_inertia_kg_m2, fp, dt_s)
+            self.yaw_rate_rad_s = drivers[1].joint_rate(self.yaw_rate_rad_s, self.yaw_rad, p.yaw_inertia_kg_m2,
+                                                        fy, dt_s)
+        else:
+            self.pitch_rate_rad_s = self._joint_rate(self.pitch_rate_rad_s, self.pitch_rad, cmd.pitch_joint_rate_rad_s,
+                                                         p.pitch_inertia_kg_m2, c_pitch_dot, dt_s)
+            self.yaw_rate_rad_s = self._joint_rate(self.yaw_rate_rad_s, self.yaw_rad, cmd.yaw_joint_rate_rad_s,
+                                                   p.yaw_inertia_kg_m2, az, dt_s)
         self.pitch_rad += dt_s * self.pitch_rate_rad_s
         self.yaw_rad += dt_s * self.yaw_rate_rad_s
         self.pitch_rad, self.pitch_rate_rad_s, self.at_pitch_stop = self._stop(
@@ -177,7 +200,10 @@ class GimbalPlant:
 
 
 class SimulatedMotors:
-    """`mavgimbal.motors.MotorOutput` for the simulated plant: commands in, encoder angles out."""
+    """`mavgimbal.motors.MotorOutput` for the simulated plant: commands in, encoder angles out.
+
+    The ideal driver (no line, no faults): what the stabilizer could do with a perfect motor path,
+    kept for comparisons with the simulated ODrive on its ASCII line (`sitl.odrive`)."""
 
     def __init__(self, plant: GimbalPlant) -> None:
         self.plant = plant
@@ -191,3 +217,12 @@ class SimulatedMotors:
 
     def joint_rates_rad_s(self) -> tuple[float, float] | None:
         return (self.plant.pitch_rate_rad_s, self.plant.yaw_rate_rad_s)
+
+    def failure_flags(self) -> GimbalDeviceError:
+        return GimbalDeviceError.NONE
+
+    def close(self) -> None:
+        self.plant.command = MotorCommand(MotorState.OFF)
+
+    def describe(self) -> dict[str, object]:
+        return {"backend": "ideal", "command_rate_hz": None}

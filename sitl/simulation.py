@@ -32,6 +32,7 @@ from mavgimbal.clock import MonotonicClock, SimClock
 from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
 from mavgimbal.imu_adis import Adis16350
 from mavgimbal.link import Link, LinkError, memory_pipe, open_transport
+from mavgimbal.motors import ODRIVE, make_motor_output
 from mavgimbal.rotations import wrap_pi
 from mavgimbal.stabilizer import Stabilizer, StabilizerParams
 from mavgimbal.types import SetpointMode, YawFrame
@@ -40,6 +41,7 @@ from sitl.autopilot import SimulatedAutopilot
 from sitl.autopilot_motion import AutopilotMotion
 from sitl.ground_station import SimulatedGroundStation
 from sitl.motion import CarrierMotion
+from sitl.odrive import odrive_on_pipe
 from sitl.plant import GimbalPlant, SimulatedMotors
 from sitl.scenarios import DEFAULT_SCENARIO, SCENARIOS, sway_motion
 
@@ -80,6 +82,9 @@ class SimOptions:
     settle_s: float | None = None  # LOS statistics start after start-up: 2 s, or a quarter of a short run
     autopilot: str | None = None  # a real autopilot's connection string: no simulated autopilot, real time
     protocol_mode: str | None = None  # a ProtocolMode value ("standalone", "device"): overrides protocol.mode
+    # None: the configured motors.backend over its simulated line (the ODrive twin on its ASCII protocol);
+    # "ideal": sitl.plant.SimulatedMotors, the ideal driver without a line (for comparisons)
+    motors: str | None = None
 
 
 class _Stats:
@@ -187,7 +192,19 @@ class Simulation:
         protocol = GimbalProtocol.from_config(protocol_cfg, link_cfg["system_id"], link_cfg["component_id"],
                                               stabilizer_cfg=st)
         self.stabilizer = Stabilizer(StabilizerParams(**st), cfg["estimator"])
-        self.app = GimbalApp(clock, driver, links, protocol, self.stabilizer, SimulatedMotors(self.plant))
+        self.motor_twin = None
+        motors_cfg = cfg["motors"]
+        if options.motors == "ideal":
+            motors: Any = SimulatedMotors(self.plant)
+        elif motors_cfg["backend"] == ODRIVE:
+            # the simulated ODrive on the other end of the line the backend speaks ASCII on
+            self.motor_twin, motor_line = odrive_on_pipe(seed=options.seed)
+            od = motors_cfg["odrive"]
+            self.motor_twin.attach(self.plant, od["pitch"]["axis"], od["yaw"]["axis"])
+            motors = make_motor_output(motors_cfg, clock, transport=motor_line)
+        else:
+            motors = SimulatedMotors(self.plant)
+        self.app = GimbalApp(clock, driver, links, protocol, self.stabilizer, motors)
 
         self.los_pitch = _Stats()
         self.los_heading = _Stats()
@@ -248,6 +265,8 @@ class Simulation:
             for k in range(n - 1, 0, -1):
                 self.plant.step(h_s, self.motion.truth(t_motion - k * h_s))
         truth = self.motion.truth(t_motion)
+        if self.motor_twin is not None:
+            self.motor_twin.service(now_s)
         plant_truth = self.plant.step(h_s, truth)
         if self._follows_autopilot and self.motion.snaps != self._carrier_snaps:  # type: ignore[attr-defined]
             # the carrier was just set to the autopilot's attitude (its first report): a start-up jump
@@ -359,6 +378,7 @@ class Simulation:
             "final": {"camera_pitch_deg": self.last_camera_deg[0], "camera_yaw_deg": self.last_camera_deg[1],
                       "joint_pitch_deg": deg(joints[0]), "joint_yaw_deg": deg(joints[1])},
             "cycles": self.app.cycles,
+            "motors": self.app.motors.describe(),
             "imu_faults": dict(self.app.imu_faults),
             "links": {name: link.stats() for name, link in self.app.links.items()},
         }

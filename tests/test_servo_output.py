@@ -12,7 +12,7 @@ from mavgimbal import schema
 from mavgimbal.clock import SimClock
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.motors import MotorCommand, MotorState
-from mavgimbal.servo_output import (
+from mavgimbal.motors.servo import (
     ARDUPILOT,
     CONFIG,
     PX4,
@@ -140,7 +140,7 @@ def test_refresh_resends_unchanged_values():
 def test_joints_stop_at_the_calibrated_travel():
     rig = Rig()
     rig.run(MotorCommand(MotorState.DRIVE, D(200.0), D(-200.0)), 2.0)
-    assert rig.out.joint_angles_rad() == pytest.approx((D(30.0), D(-90.0)))
+    assert rig.out.joint_angles_rad() == pytest.approx((D(30.0), D(-160.0)))
     assert rig.out.joint_rates_rad_s() == (0.0, 0.0)
     assert pwm_of(rig.sent, 9)[-1] == 2000 and pwm_of(rig.sent, 10)[-1] == 1000
 
@@ -208,16 +208,20 @@ def test_config_defaults_and_errors():
     assert ServoParams.from_config(cfg, ARDUPILOT).autopilot == ARDUPILOT
 
 
-def test_hardware_factory_builds_the_configured_servo_backend():
+def test_factory_builds_the_configured_servo_backend_addressed_to_the_identity():
     from mavgimbal import config
-    from mavgimbal.motors import hardware_motor_output
+    from mavgimbal.link import Identity
+    from mavgimbal.motors import make_motor_output
 
     cfg = config.default_config()["motors"]
+    cfg["backend"] = ARDUPILOT
     sent: list = []
-    out = hardware_motor_output(cfg, SimClock(), sent.append, target_system=3)
-    assert isinstance(out, ServoOutput) and out.p.autopilot == ARDUPILOT and out.target_system == 3
+    identity = Identity(0)
+    out = make_motor_output(cfg, SimClock(), autopilot_send=sent.append, identity=identity)
+    assert isinstance(out, ServoOutput) and out.p.autopilot == ARDUPILOT
+    identity.learn(3)  # the autopilot is heard: commands go to it
     out.command(MotorCommand(MotorState.HOLD))
-    assert {m.param1 for m in sent} == {9.0, 10.0}
+    assert {m.param1 for m in sent} == {9.0, 10.0} and {m.target_system for m in sent} == {3}
     cfg["backend"] = PX4
     cfg["servo"]["pitch"]["channel"], cfg["servo"]["yaw"]["channel"] = 1, 2
-    assert hardware_motor_output(cfg, SimClock(), sent.append).p.autopilot == PX4
+    assert make_motor_output(cfg, SimClock(), autopilot_send=sent.append).p.autopilot == PX4

@@ -40,8 +40,9 @@ from typing import Any
 
 from mavgimbal.clock import Clock
 from mavgimbal.mavlink_dialect import mavlink
-from mavgimbal.motors import MotorCommand, MotorState
+from mavgimbal.motors.base import MotorCommand, MotorState
 from mavgimbal.schema import ConfigError, Key, Section
+from mavgimbal.types import GimbalDeviceError
 
 # the values of the config's motors.backend
 ARDUPILOT = "ardupilot-servo"
@@ -71,7 +72,9 @@ CONFIG: Section = {
                      max=60.0),
     "neutral_rate_dps": Key(60.0, "speed of the slew to neutral", float, min=1.0, max=1000.0),
     "pitch": _axis_config(9, -90.0, 30.0),
-    "yaw": _axis_config(10, -90.0, 90.0),
+    # the default yaw travel covers the default ±160° yaw limits (a multi-turn, sail-winch class servo);
+    # a 180° servo takes ±90 here and stabilizer.yaw_min_deg / yaw_max_deg ±90
+    "yaw": _axis_config(10, -160.0, 160.0),
 }
 
 
@@ -119,7 +122,7 @@ class ServoParams:
     refresh_s: float = 0.0
     neutral_rate_rad_s: float = math.radians(60.0)
     pitch: ServoAxis = ServoAxis()
-    yaw: ServoAxis = ServoAxis(10, 1000, 2000, math.radians(-90.0), math.radians(90.0))
+    yaw: ServoAxis = ServoAxis(10, 1000, 2000, math.radians(-160.0), math.radians(160.0))
 
     @classmethod
     def from_config(cls, cfg: dict[str, Any], autopilot: str = ARDUPILOT, path: str = "motors.servo") -> ServoParams:
@@ -172,16 +175,18 @@ def set_actuator_message(target_system: int, target_component: int, values: dict
 class ServoOutput:
     """`motors.MotorOutput` over the autopilot's servo outputs.
 
-    `send` takes each pymavlink message (the app passes its autopilot link's `send`);
-    `target_system` is the autopilot's system id and may be changed once the link has discovered it.
+    `send` takes each pymavlink message (the app passes its autopilot link's `send`). The commands
+    are addressed to the autopilot's system id: `identity.system_id` when an identity is given (the one
+    the vehicle module learns; read at each send), else `target_system`.
     """
 
     def __init__(self, params: ServoParams, clock: Clock, send: Callable[[Any], None], target_system: int = 1,
-                 initial_angles_rad: tuple[float, float] = (0.0, 0.0)) -> None:
+                 initial_angles_rad: tuple[float, float] = (0.0, 0.0), identity: Any = None) -> None:
         self.p = params
         self.clock = clock
         self.send = send
-        self.target_system = target_system
+        self._target_system = target_system
+        self.identity = identity
         self.state = MotorState.OFF
         self.pitch_rad = params.pitch.clamp(initial_angles_rad[0])
         self.yaw_rad = params.yaw.clamp(initial_angles_rad[1])
@@ -216,6 +221,25 @@ class ServoOutput:
 
     def joint_rates_rad_s(self) -> tuple[float, float] | None:
         return (self.pitch_rate_rad_s, self.yaw_rate_rad_s)
+
+    def failure_flags(self) -> GimbalDeviceError:
+        return GimbalDeviceError.NONE  # the autopilot reports no servo faults over MAVLink
+
+    def close(self) -> None:
+        """Nothing to release: the outputs keep their last pulse width (the servos hold)."""
+
+    def describe(self) -> dict[str, object]:
+        return {"backend": self.p.autopilot, "command_rate_hz": self.p.send_rate_hz}
+
+    @property
+    def target_system(self) -> int:
+        if self.identity is not None:
+            return int(self.identity.system_id) or self._target_system  # 0 until the autopilot is heard
+        return self._target_system
+
+    @target_system.setter
+    def target_system(self, system_id: int) -> None:
+        self._target_system = system_id
 
     # ------------------------------------------------------------ internals
 

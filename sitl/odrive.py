@@ -1,0 +1,484 @@
+"""A simulated ODrive (v3.6 board, firmware 0.5.6) on the wire: its ASCII protocol, byte for byte.
+
+What it implements, after the 0.5.x firmware's `ascii_protocol.cpp` and `odrive-interface.yaml`:
+
+* the line parser: end of line at ``\\r``, ``\\n`` or ``!``; lines longer than 256 bytes are dropped;
+  ``;`` starts a comment; an optional ``*NN`` checksum (XOR of the bytes before ``*``, decimal): a
+  line with a wrong one is dropped silently, replies to a checksummed line carry one; replies end
+  ``\\r\\n``;
+* commands ``v`` (velocity; feeds the watchdog), ``c`` (torque), ``f`` (feedback ``%f %f``), ``u``
+  (watchdog feed), ``r`` / ``w`` on a property tree, ``sc`` (clear errors), ``ss`` / ``se`` / ``sr``
+  (accepted, nothing to save), and the error replies ``invalid command format``, ``invalid motor N``,
+  ``invalid property``, ``not implemented``, ``unknown command``;
+* per axis the state machine the backend uses (IDLE ↔ CLOSED_LOOP_CONTROL, refused with
+  INVALID_STATE when not calibrated, not while an error is set), the watchdog (counts in every state
+  once enabled, AXIS_ERROR_WATCHDOG_TIMER_EXPIRED and IDLE when it runs out), the velocity loop of
+  0.5.x's `Controller` (``torque = vel_gain · (input_vel − vel) + integrator``, clamped to the
+  motor's torque limit, `current_lim` · `torque_constant`; the integrator stops at the limit), the
+  velocity limit, an AS5048A-class absolute encoder (cpr 16384) whose `pos_estimate` is quantised
+  to counts, with its own direction and offset against the joint.
+
+The velocity loop closes on the joint's true rate: the real drive runs it at 8 kHz on an encoder
+PLL far faster than the gimbal, so at the simulation's 819.2 Hz step a loop on a discretised
+estimate would model the simulation, not the drive.
+
+Faults to inject (tests and `--fault` style experiments): `inject_encoder_error`,
+`inject_overcurrent`, `silent` (the line carries nothing either way), `garble` (a share of the
+lines is corrupted, each way), `disconnect` / `reconnect` (the USB device goes away and comes back;
+the board keeps running, so its watchdog trips meanwhile).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import reduce
+from operator import xor
+from typing import Any
+
+from mavgimbal.link import MemoryTransport, memory_pipe
+
+TWO_PI = 2.0 * math.pi
+
+IDLE, CLOSED_LOOP = 1, 8
+MOTOR_TYPE_GIMBAL = 2
+AXIS_ERROR_INVALID_STATE = 0x1
+AXIS_ERROR_MOTOR_FAILED = 0x40
+AXIS_ERROR_ENCODER_FAILED = 0x100
+AXIS_ERROR_WATCHDOG_TIMER_EXPIRED = 0x800
+MOTOR_ERROR_CURRENT_LIMIT_VIOLATION = 0x1000
+ENCODER_ERROR_ABS_SPI_COM_FAIL = 0x80
+MAX_LINE_LENGTH = 256
+FIRMWARE = (0, 5, 6)
+
+
+@dataclass
+class TwinAxisConfig:
+    """One axis as set up for a gimbal motor (README "Motors": the parameters to set)."""
+
+    vel_gain: float = 0.6  # Nm/(turn/s): ~60 Hz velocity bandwidth on the pitch frame's 2.5e-4 kg m²
+    vel_integrator_gain: float = 38.0  # Nm/turn: integrator corner ~10 Hz
+    vel_limit: float = 1.2  # turn/s (432 °/s)
+    current_lim: float = 2.0  # A (for MOTOR_TYPE_GIMBAL the firmware treats it as volts; same role)
+    torque_constant: float = 0.05  # Nm/A -> 0.1 Nm, a 2204-class gimbal motor
+    cpr: int = 16384
+    encoder_direction: int = 1  # +1: encoder counts up as the joint turns positive
+    encoder_offset_turns: float = 0.0  # pos_estimate with the joint at 0
+    motor_type: int = MOTOR_TYPE_GIMBAL
+    is_calibrated: bool = True
+
+
+class TwinAxis:
+    """One axis: properties, state, watchdog, velocity loop (the plant's `JointDriver`)."""
+
+    def __init__(self, cfg: TwinAxisConfig) -> None:
+        self.c = cfg
+        self.error = 0
+        self.motor_error = 0
+        self.encoder_error = 0
+        self.controller_error = 0
+        self.current_state = IDLE
+        self.requested_state = 0
+        self.control_mode = 3  # CONTROL_MODE_POSITION_CONTROL, the firmware's default
+        self.input_mode = 1
+        self.input_vel = 0.0
+        self.input_torque = 0.0
+        self.enable_watchdog = False
+        self.watchdog_timeout = 0.0
+        self.last_feed_s = 0.0
+        self.integrator_nm = 0.0
+        self.torque_nm = 0.0
+        self.pos_estimate = cfg.encoder_offset_turns
+        self.vel_estimate = 0.0
+        self.encoder_ready = True
+
+    # state machine
+    def request(self, state: int) -> None:
+        self.requested_state = state
+        if state == IDLE:
+            self.current_state = IDLE
+        elif state == CLOSED_LOOP:
+            if not (self.c.is_calibrated and self.encoder_ready) or self.error:
+                self.error |= AXIS_ERROR_INVALID_STATE if not self.error else 0
+                self.current_state = IDLE
+            else:
+                self.integrator_nm = 0.0
+                self.current_state = CLOSED_LOOP
+
+    def fail(self, axis_bit: int) -> None:
+        self.error |= axis_bit
+        self.current_state = IDLE
+
+    def check_watchdog(self, now_s: float) -> None:
+        if self.enable_watchdog and self.watchdog_timeout > 0.0 and now_s - self.last_feed_s > self.watchdog_timeout:
+            if not self.error & AXIS_ERROR_WATCHDOG_TIMER_EXPIRED:
+                self.fail(AXIS_ERROR_WATCHDOG_TIMER_EXPIRED)
+
+    # JointDriver
+    def joint_rate(self, rate_rad_s: float, angle_rad: float, inertia_kg_m2: float, other_accel_rad_s2: float,
+                   dt_s: float) -> float:
+        c = self.c
+        d = c.encoder_direction
+        self.pos_estimate = round((c.encoder_offset_turns + d * angle_rad / TWO_PI) * c.cpr) / c.cpr
+        self.vel_estimate = d * rate_rad_s / TWO_PI
+        if self.current_state != CLOSED_LOOP:
+            self.torque_nm = 0.0
+            return rate_rad_s + dt_s * other_accel_rad_s2
+        t_max = c.current_lim * c.torque_constant
+        if self.control_mode == 1:  # torque control
+            self.torque_nm = max(-t_max, min(t_max, self.input_torque))
+            return rate_rad_s + dt_s * (d * self.torque_nm / inertia_kg_m2 + other_accel_rad_s2)
+        lim = c.vel_limit
+        target = d * TWO_PI * (lim if self.input_vel > lim else -lim if self.input_vel < -lim else self.input_vel)
+        kp = c.vel_gain / TWO_PI  # Nm per rad/s
+        k = kp / inertia_kg_m2
+        integ = self.integrator_nm
+        new = (rate_rad_s + dt_s * (k * target + integ / inertia_kg_m2 + other_accel_rad_s2)) / (1.0 + dt_s * k)
+        torque = kp * (target - new) + integ
+        if torque > t_max or torque < -t_max:
+            torque = math.copysign(t_max, torque)
+            new = rate_rad_s + dt_s * (torque / inertia_kg_m2 + other_accel_rad_s2)
+            self.integrator_nm = integ * 0.99  # 0.5.x: the integrator decays while the torque saturates
+        else:
+            self.integrator_nm = integ + c.vel_integrator_gain / TWO_PI * (target - new) * dt_s
+        self.torque_nm = torque
+        return new
+
+
+def _fmt_float(x: float) -> str:
+    return f"{x:f}"[:9]  # the firmware formats a property into a 10-byte buffer
+
+
+class SimulatedOdrive:
+    """The board: two axes, the ASCII protocol on `transport` (its end of the byte pipe).
+
+    `service(now_s)` reads what arrived, answers it, runs the watchdogs; the plant's `drivers` are
+    `axes[pitch_axis]`, `axes[yaw_axis]` (see `attach`)."""
+
+    def __init__(self, transport: MemoryTransport, axes: tuple[TwinAxisConfig, TwinAxisConfig] | None = None,
+                 seed: int = 0, firmware: tuple[int, int, int] = FIRMWARE) -> None:
+        self.transport = transport
+        cfgs = axes or (TwinAxisConfig(), TwinAxisConfig(vel_gain=1.45, vel_integrator_gain=91.0))
+        self.axes = [TwinAxis(c) for c in cfgs]
+        self.firmware = firmware
+        self._rx = bytearray()
+        self._reading = True
+        self.silent = False
+        self.garble_share = 0.0
+        self._rng = random.Random(seed)
+        self.counters = {"lines": 0, "bad_checksum": 0, "unknown": 0, "replies": 0}
+        self.vbus_voltage = 12.0
+        self._props = self._property_tree()
+        self._now_s = 0.0
+        # exact request lines whose handling does not depend on their bytes beyond what was parsed once
+        self._cache: dict[bytes, Callable[[], None]] = {}
+        self._out: list[bytes] = []  # replies of this service call, written at once
+
+    # ------------------------------------------------------------ wiring
+
+    def attach(self, plant: Any, pitch_axis: int = 0, yaw_axis: int = 1) -> None:
+        plant.drivers = (self.axes[pitch_axis], self.axes[yaw_axis])
+
+    # ------------------------------------------------------------ faults
+
+    def inject_encoder_error(self, axis: int) -> None:
+        a = self.axes[axis]
+        a.encoder_error |= ENCODER_ERROR_ABS_SPI_COM_FAIL
+        a.encoder_ready = False
+        a.fail(AXIS_ERROR_ENCODER_FAILED)
+
+    def inject_overcurrent(self, axis: int) -> None:
+        a = self.axes[axis]
+        a.motor_error |= MOTOR_ERROR_CURRENT_LIMIT_VIOLATION
+        a.fail(AXIS_ERROR_MOTOR_FAILED)
+
+    def disconnect(self) -> None:
+        self.transport.close()
+        if self.transport.peer is not None:
+            self.transport.peer.close()
+
+    def reconnect(self) -> None:
+        self.transport.reopen()
+        self.transport.inbox.clear()  # what was in flight when the device went away is gone
+        self._rx.clear()
+        if self.transport.peer is not None:
+            self.transport.peer.inbox.clear()
+            self.transport.peer.reopen()
+
+    def _garble(self, data: bytes) -> bytes:
+        if not data:
+            return data
+        b = bytearray(data)
+        i = self._rng.randrange(len(b))
+        b[i] = (b[i] ^ (1 << self._rng.randrange(7))) or 0x3F
+        return bytes(b)
+
+    # ------------------------------------------------------------ the loop
+
+    def service(self, now_s: float) -> None:
+        self._now_s = now_s
+        t = self.transport
+        if not t.closed:
+            data = t.inbox
+            if data:
+                chunk = bytes(data)
+                data.clear()
+                if not self.silent:
+                    self._parse(chunk)
+                    if self._out:
+                        try:
+                            t.write(b"".join(self._out))
+                        except OSError:
+                            pass
+                        self._out.clear()
+        for a in self.axes:
+            a.check_watchdog(now_s)
+
+    def _parse(self, data: bytes) -> None:
+        # any of \r \n ! ends a line; an over-long line is dropped up to its end
+        pieces = data.replace(b"\r", b"\n").replace(b"!", b"\n").split(b"\n")
+        rx = self._rx
+        for piece in pieces[:-1]:
+            if rx:
+                rx += piece
+                line = bytes(rx)
+                rx.clear()
+            else:
+                line = piece
+            if self._reading and len(line) < MAX_LINE_LENGTH:
+                if self.garble_share and self._rng.random() < self.garble_share:
+                    line = self._garble(line)
+                if line:
+                    action = self._cache.get(line)
+                    if action is not None:  # a request seen before (f, u, r lines repeat every batch)
+                        self.counters["lines"] += 1
+                        action()
+                    elif line[:2] == b"v " and self._fast_velocity(line):
+                        pass
+                    else:
+                        self._process_line(line)
+            self._reading = True
+        rx += pieces[-1]
+        if len(rx) >= MAX_LINE_LENGTH:
+            rx.clear()
+            self._reading = False
+
+    def _cached_motion(self, op: str, axis: TwinAxis, use_ck: bool) -> Callable[[], None]:
+        if op == "f":
+            return lambda: self._respond(f"{axis.pos_estimate:f} {axis.vel_estimate:f}", use_ck)
+
+        def feed() -> None:
+            axis.last_feed_s = self._now_s
+        return feed
+
+    def _fast_velocity(self, line: bytes) -> bool:
+        """``v <axis> <vel>*NN`` with a good checksum, handled without the general parser (it comes
+        twice per command batch); anything else goes the general way."""
+        star = line.find(b"*")
+        if star < 0:
+            return False
+        parts = line[:star].split()
+        tail = line[star + 1:]
+        if len(parts) != 3 or not tail.isdigit() or int(tail) != reduce(xor, line[:star], 0) \
+                or parts[1] not in (b"0", b"1"):
+            return False
+        try:
+            value = float(parts[2])
+        except ValueError:
+            return False
+        self.counters["lines"] += 1
+        axis = self.axes[int(parts[1])]
+        axis.control_mode = 2
+        axis.input_vel = value
+        axis.last_feed_s = self._now_s
+        return True
+
+    def _respond(self, text: str, with_checksum: bool) -> None:
+        body = text.encode("ascii")
+        out = body + (b"*%d\r\n" % reduce(xor, body, 0) if with_checksum else b"\r\n")
+        if self.garble_share and self._rng.random() < self.garble_share:
+            out = self._garble(out[:-2]) + b"\r\n"
+        self.counters["replies"] += 1
+        self._out.append(out)
+
+    def _process_line(self, line: bytes) -> None:
+        self.counters["lines"] += 1
+        raw = line
+        semi = line.find(b";")
+        if semi >= 0:
+            line = line[:semi]
+        star = line.find(b"*")
+        use_ck = star >= 0
+        if use_ck:
+            tail = line[star + 1:].strip()
+            if not tail.isdigit() or int(tail) != reduce(xor, line[:star], 0):
+                self.counters["bad_checksum"] += 1
+                return
+            line = line[:star]
+        try:
+            cmd = line.decode("ascii")
+        except UnicodeDecodeError:
+            cmd = "\x00"
+        if not cmd:
+            return
+        op = cmd[0]
+        parts = cmd.split()
+        if op in "vcfu" and (len(parts[0]) == 1):
+            self._motion_command(op, parts, use_ck)
+            if op in "fu" and len(parts) == 2 and parts[1] in ("0", "1") and len(self._cache) < 256:
+                self._cache[raw] = self._cached_motion(op, self.axes[int(parts[1])], use_ck)
+        elif op == "r" and parts[0] == "r":
+            self._read(parts, use_ck)
+            if len(parts) == 2 and parts[1] in self._props and len(self._cache) < 256:
+                self._cache[raw] = lambda: self._read(parts, use_ck)  # noqa: B023 - bound per line
+        elif op == "w" and parts[0] == "w":
+            self._write(parts, use_ck)
+        elif op == "s":
+            if cmd[1:2] == "c":
+                for a in self.axes:
+                    a.error = a.motor_error = a.encoder_error = a.controller_error = 0
+                    if a.encoder_ready is False:
+                        a.encoder_ready = True
+            # ss / se / sr: no configuration to save or erase; a reboot changes nothing here
+        elif op == "i":
+            self._respond("Hardware version: 3.6-24V", use_ck)
+            self._respond("Firmware version: {}.{}.{}".format(*self.firmware), use_ck)
+        else:
+            self.counters["unknown"] += 1
+            self._respond("unknown command", use_ck)
+
+    def _axis_of(self, parts: list[str], use_ck: bool) -> TwinAxis | None:
+        try:
+            n = int(parts[1])
+            if n < 0:
+                raise ValueError
+        except (IndexError, ValueError):
+            self._respond("invalid command format", use_ck)
+            return None
+        if n >= len(self.axes):
+            self._respond(f"invalid motor {n}", use_ck)
+            return None
+        return self.axes[n]
+
+    def _motion_command(self, op: str, parts: list[str], use_ck: bool) -> None:
+        axis = self._axis_of(parts, use_ck)
+        if axis is None:
+            return
+        if op == "f":
+            self._respond(f"{axis.pos_estimate:f} {axis.vel_estimate:f}", use_ck)
+            return
+        if op == "u":
+            axis.last_feed_s = self._now_s
+            return
+        try:
+            value = float(parts[2])
+            ff = float(parts[3]) if len(parts) > 3 else None
+        except (IndexError, ValueError):
+            self._respond("invalid command format", use_ck)
+            return
+        if op == "v":
+            axis.control_mode = 2
+            axis.input_vel = value
+            if ff is not None:
+                axis.input_torque = ff
+        else:  # c
+            axis.control_mode = 1
+            axis.input_torque = value
+        axis.last_feed_s = self._now_s
+
+    # ------------------------------------------------------------ properties
+
+    def _property_tree(self) -> dict[str, tuple[Callable[[], Any], Callable[[str], bool] | None]]:
+        tree: dict[str, tuple[Callable[[], Any], Callable[[str], bool] | None]] = {
+            "fw_version_major": (lambda: self.firmware[0], None),
+            "fw_version_minor": (lambda: self.firmware[1], None),
+            "fw_version_revision": (lambda: self.firmware[2], None),
+            "hw_version_major": (lambda: 3, None),
+            "hw_version_minor": (lambda: 6, None),
+            "vbus_voltage": (lambda: self.vbus_voltage, None),
+        }
+        for i, a in enumerate(self.axes):
+            def attr(obj: Any, name: str, kind: type, writable: bool = True) -> tuple[Any, Any]:
+                def get() -> Any:
+                    return getattr(obj, name)
+
+                def put(text: str) -> bool:
+                    try:
+                        v = kind(float(text)) if kind is not bool else bool(int(float(text)))
+                    except ValueError:
+                        return False
+                    setattr(obj, name, v)
+                    return True
+                return (get, put if writable else None)
+
+            def requested(text: str, a: TwinAxis = a) -> bool:
+                try:
+                    a.request(int(text))
+                except ValueError:
+                    return False
+                return True
+
+            p = f"axis{i}."
+            tree.update({
+                p + "error": attr(a, "error", int),
+                p + "current_state": (lambda a=a: a.current_state, None),
+                p + "requested_state": (lambda a=a: a.requested_state, requested),
+                p + "motor.error": attr(a, "motor_error", int),
+                p + "motor.is_calibrated": (lambda a=a: a.c.is_calibrated, None),
+                p + "motor.config.motor_type": attr(a.c, "motor_type", int),
+                p + "motor.config.current_lim": attr(a.c, "current_lim", float),
+                p + "motor.config.torque_constant": attr(a.c, "torque_constant", float),
+                p + "encoder.error": attr(a, "encoder_error", int),
+                p + "encoder.is_ready": (lambda a=a: a.encoder_ready, None),
+                p + "encoder.config.cpr": attr(a.c, "cpr", int),
+                p + "encoder.pos_estimate": (lambda a=a: a.pos_estimate, None),
+                p + "encoder.vel_estimate": (lambda a=a: a.vel_estimate, None),
+                p + "controller.error": attr(a, "controller_error", int),
+                p + "controller.input_vel": attr(a, "input_vel", float),
+                p + "controller.config.control_mode": attr(a, "control_mode", int),
+                p + "controller.config.input_mode": attr(a, "input_mode", int),
+                p + "controller.config.vel_limit": attr(a.c, "vel_limit", float),
+                p + "controller.config.vel_gain": attr(a.c, "vel_gain", float),
+                p + "controller.config.vel_integrator_gain": attr(a.c, "vel_integrator_gain", float),
+                p + "config.enable_watchdog": attr(a, "enable_watchdog", bool),
+                p + "config.watchdog_timeout": attr(a, "watchdog_timeout", float),
+            })
+        return tree
+
+    def _read(self, parts: list[str], use_ck: bool) -> None:
+        if len(parts) < 2:
+            self._respond("invalid command format", use_ck)
+            return
+        entry = self._props.get(parts[1])
+        if entry is None:
+            self._respond("invalid property", use_ck)
+            return
+        value = entry[0]()
+        if isinstance(value, bool):
+            text = "1" if value else "0"
+        elif isinstance(value, float):
+            text = _fmt_float(value)
+        else:
+            text = str(value)
+        self._respond(text, use_ck)
+
+    def _write(self, parts: list[str], use_ck: bool) -> None:
+        if len(parts) < 2:
+            self._respond("invalid command format", use_ck)
+            return
+        entry = self._props.get(parts[1])
+        if entry is None:
+            self._respond("invalid property", use_ck)
+            return
+        setter = entry[1]
+        if setter is None or len(parts) < 3 or not setter(parts[2]):
+            self._respond("not implemented", use_ck)
+
+
+def odrive_on_pipe(seed: int = 0, **kwargs: Any) -> tuple[SimulatedOdrive, MemoryTransport]:
+    """A simulated ODrive on one end of an in-memory byte pipe, and the host's end."""
+    board_end, host_end = memory_pipe()
+    board_end.description, host_end.description = "simulated ODrive (board end)", "simulated ODrive (USB CDC)"
+    return SimulatedOdrive(board_end, seed=seed, **kwargs), host_end

@@ -1,0 +1,309 @@
+"""ODrive backend against the simulated ODrive on its ASCII line: protocol bytes, start-up, feedback,
+states, every injected fault ending in failure flags and idle or held motors, the byte budget."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from mavgimbal import config
+from mavgimbal.clock import SimClock
+from mavgimbal.motors import MotorCommand, MotorState, budget_text, make_motor_output, validate
+from mavgimbal.motors.odrive import (
+    AxisError,
+    OdriveAxis,
+    OdriveOutput,
+    OdriveParams,
+    Phase,
+    checksum,
+    decode_reply,
+    encode_line,
+    failure_flags_of,
+    line_budget,
+)
+from mavgimbal.schema import ConfigError
+from mavgimbal.types import GimbalDeviceError
+from sitl.motion import CarrierTruth
+from sitl.odrive import CLOSED_LOOP, IDLE, TwinAxisConfig, odrive_on_pipe
+from sitl.plant import GimbalPlant
+
+DT = 1.0 / 819.2
+STILL = CarrierTruth(0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+DRIVE = MotorCommand(MotorState.DRIVE, math.radians(10.0), math.radians(-20.0))
+
+
+class Rig:
+    """Backend + simulated board + plant, stepped like the lockstep simulation."""
+
+    def __init__(self, params: OdriveParams | None = None, **board: object) -> None:
+        self.clock = SimClock()
+        self.board, self.line = odrive_on_pipe(seed=1, **board)  # type: ignore[arg-type]
+        self.plant = GimbalPlant()
+        p = params or OdriveParams()
+        self.board.attach(self.plant, p.pitch.axis, p.yaw.axis)
+        self.out = OdriveOutput(p, self.clock, self.line)
+        self.t = 0.0
+
+    def run(self, cmd: MotorCommand, seconds: float, app: bool = True) -> None:
+        for _ in range(int(round(seconds / DT))):
+            self.t += DT
+            self.clock.advance_to(self.t)
+            self.board.service(self.t)
+            self.plant.step(DT, STILL)
+            if app:
+                self.out.command(cmd)
+
+    def states(self) -> list[int]:
+        return [a.current_state for a in self.board.axes]
+
+
+def talk(board: object, line: bytes, t: float = 0.0) -> bytes:
+    board_end = board.transport  # type: ignore[attr-defined]
+    host = board_end.peer
+    host.write(line)
+    board.service(t)  # type: ignore[attr-defined]
+    return host.read()
+
+
+# ---------------------------------------------------------------- the line, byte by byte
+
+
+def test_checksum_is_the_xor_of_the_bytes_before_the_star():
+    assert checksum(b"f 0") == ord("f") ^ ord(" ") ^ ord("0")
+    assert encode_line("f 0", True) == b"f 0*%d\n" % (ord("f") ^ ord(" ") ^ ord("0"))
+    assert encode_line("u 1", False) == b"u 1\n"
+    good = b"0.500000 0.000000*%d" % checksum(b"0.500000 0.000000")
+    assert decode_reply(good, True) == "0.500000 0.000000"
+    assert decode_reply(good[:-1] + b"9", True) is None and decode_reply(b"no checksum", True) is None
+
+
+def test_board_speaks_the_ascii_protocol():
+    board, _ = odrive_on_pipe()
+    assert talk(board, b"r fw_version_minor\n") == b"5\r\n"
+    reply = talk(board, encode_line("r fw_version_major", True))
+    assert decode_reply(reply.rstrip(b"\r\n"), True) == "0"  # a checksummed request gets a checksummed reply
+    assert talk(board, b"r fw_version_major*1\n") == b""  # wrong checksum: dropped without a reply
+    assert talk(board, b"x 1\n") == b"unknown command\r\n"
+    assert talk(board, b"r axis0.nothing\n") == b"invalid property\r\n"
+    assert talk(board, b"w axis0.current_state 8\n") == b"not implemented\r\n"  # read-only
+    assert talk(board, b"v 7 1.0\n") == b"invalid motor 7\r\n"
+    assert talk(board, b"v 0\n") == b"invalid command format\r\n"
+    assert talk(board, b"f 1 ; comment\n") == b"0.000000 0.000000\r\n"
+    assert talk(board, b"v 0 " + b"1" * 300 + b"\nf 0!") == b"0.000000 0.000000\r\n"  # too long: dropped
+    assert talk(board, b"w axis0.config.watchdog_timeout 0.25\rr axis0.config.watchdog_timeout\r") == b"0.250000\r\n"
+    board.axes[0].error = 0x800
+    assert talk(board, b"sc\nr axis0.error\n") == b"0\r\n"
+
+
+def test_closed_loop_is_refused_when_not_calibrated():
+    board, _ = odrive_on_pipe(axes=(TwinAxisConfig(is_calibrated=False), TwinAxisConfig()))
+    assert talk(board, b"w axis0.requested_state 8\nr axis0.current_state\nr axis0.error\n") == b"1\r\n1\r\n"
+
+
+# ---------------------------------------------------------------- start-up, feedback, states
+
+
+def test_starts_up_into_closed_loop_and_reads_joint_angles_from_the_encoders():
+    # encoders mounted reversed and offset: the configured direction and zero offset undo that
+    boards = (TwinAxisConfig(encoder_direction=-1, encoder_offset_turns=0.3),
+              TwinAxisConfig(vel_gain=1.45, vel_integrator_gain=91.0, encoder_offset_turns=-2.0))
+    params = OdriveParams(pitch=OdriveAxis(0, -1, 0.3), yaw=OdriveAxis(1, 1, -2.0))
+    rig = Rig(params, axes=boards)
+    rig.run(DRIVE, 2.0)
+    rig.run(MotorCommand(MotorState.HOLD), 0.3)
+    assert rig.out.phase is Phase.RUNNING and rig.out.firmware == "0.5.6"
+    assert rig.states() == [CLOSED_LOOP, CLOSED_LOOP]
+    assert rig.out.failure_flags() == GimbalDeviceError.NONE
+    lsb = 2.0 * math.pi / 16384
+    pitch, yaw = rig.out.joint_angles_rad()
+    # joints from the encoders (the plant), not from the commands
+    assert pitch == pytest.approx(rig.plant.pitch_rad, abs=3 * lsb) and yaw == pytest.approx(rig.plant.yaw_rad,
+                                                                                                 abs=3 * lsb)
+    assert math.degrees(rig.plant.pitch_rad) == pytest.approx(10.0 * 2.0, abs=2.0)  # it did move at 10°/s
+    assert math.degrees(rig.plant.yaw_rad) == pytest.approx(-20.0 * 2.0, abs=4.0)
+    assert rig.out.counters["desync"] == 0 and rig.out.counters["batches"] > 700
+
+
+def test_off_idles_the_axes_and_drive_enters_closed_loop_again():
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    rig.run(MotorCommand(MotorState.OFF), 0.3)
+    assert rig.states() == [IDLE, IDLE] and rig.out.failure_flags() == GimbalDeviceError.NONE  # watchdog fed
+    rig.run(MotorCommand(MotorState.HOLD), 0.3)
+    assert rig.states() == [CLOSED_LOOP, CLOSED_LOOP]
+    before = rig.plant.pitch_rad
+    rig.run(MotorCommand(MotorState.HOLD), 0.5)
+    assert rig.plant.pitch_rad == pytest.approx(before, abs=math.radians(0.2))  # held
+    rig.run(MotorCommand(MotorState.NEUTRAL), 2.0)
+    assert abs(rig.plant.pitch_rad) < math.radians(0.5)
+    rig.out.close()
+    rig.run(MotorCommand(MotorState.HOLD), 0.01, app=False)
+    assert rig.states() == [IDLE, IDLE]
+
+
+@pytest.mark.parametrize(("board", "flag", "words"), [
+    ({"axes": (TwinAxisConfig(is_calibrated=False), TwinAxisConfig())}, GimbalDeviceError.MOTOR_ERROR,
+     "is_calibrated"),
+    ({"axes": (TwinAxisConfig(), TwinAxisConfig(motor_type=0))}, GimbalDeviceError.SOFTWARE_ERROR,
+     "motor_type is 0, expected 2"),
+    ({"firmware": (0, 6, 10)}, GimbalDeviceError.SOFTWARE_ERROR, "firmware 0.6.10"),
+])
+def test_start_up_checks_fail_into_flags_with_idle_axes(board, flag, words):
+    rig = Rig(**board)
+    rig.run(DRIVE, 1.0)
+    assert rig.out.phase is Phase.FAULT and flag in rig.out.failure_flags() and words in rig.out.reason
+    assert rig.states() == [IDLE, IDLE]
+
+
+# ---------------------------------------------------------------- faults in closed loop
+
+
+@pytest.mark.parametrize(("inject", "flag"), [
+    (lambda b: b.inject_encoder_error(0), GimbalDeviceError.ENCODER_ERROR),
+    (lambda b: b.inject_overcurrent(1), GimbalDeviceError.MOTOR_ERROR),
+])
+def test_a_driver_error_in_closed_loop_latches_flags_and_idles_both_axes(inject, flag):
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    inject(rig.board)
+    rig.run(DRIVE, 0.5)
+    assert rig.out.phase is Phase.FAULT and flag in rig.out.failure_flags()
+    assert rig.states() == [IDLE, IDLE]
+    rig.run(DRIVE, 0.5)  # latched: the app's commands do not bring it back
+    assert rig.states() == [IDLE, IDLE] and rig.out.joint_angles_rad() is not None
+
+
+def test_a_stalled_host_trips_the_watchdog_into_comms_error():
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    rig.run(DRIVE, 0.3, app=False)  # the control loop stalls for longer than the watchdog timeout
+    assert rig.states() == [IDLE, IDLE]
+    rig.run(DRIVE, 0.3)
+    assert GimbalDeviceError.COMMS_ERROR in rig.out.failure_flags() and "WATCHDOG" in rig.out.reason
+    assert rig.states() == [IDLE, IDLE]
+
+
+def test_a_silent_line_is_comms_error_and_the_board_idles_then_it_recovers():
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    rig.board.silent = True
+    rig.run(DRIVE, 0.5)
+    assert rig.out.phase is Phase.LOST and GimbalDeviceError.COMMS_ERROR in rig.out.failure_flags()
+    assert rig.states() == [IDLE, IDLE]  # the board's watchdog: nothing came through
+    rig.board.silent = False
+    rig.run(DRIVE, 1.5)
+    assert rig.out.phase is Phase.RUNNING and rig.out.failure_flags() == GimbalDeviceError.NONE
+    assert rig.states() == [CLOSED_LOOP, CLOSED_LOOP] and rig.out.counters["restarts"] >= 1
+
+
+def test_an_unplugged_line_is_comms_error_and_a_replug_resumes():
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    rig.board.disconnect()
+    rig.run(DRIVE, 0.7)
+    assert GimbalDeviceError.COMMS_ERROR in rig.out.failure_flags() and rig.states() == [IDLE, IDLE]
+    rig.board.reconnect()
+    rig.run(DRIVE, 1.5)
+    assert rig.out.phase is Phase.RUNNING and rig.states() == [CLOSED_LOOP, CLOSED_LOOP]
+
+
+def test_a_garbled_line_costs_batches_not_the_loop_and_a_dead_one_ends_idle():
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    rig.board.garble_share = 0.2
+    rig.run(DRIVE, 1.0)
+    c = rig.out.counters
+    assert c["bad_checksum"] + c["desync"] > 0 and rig.board.counters["bad_checksum"] > 0
+    assert rig.out.joint_angles_rad() is not None
+    rig.board.garble_share = 1.0  # nothing gets through intact
+    rig.run(DRIVE, 1.0)
+    assert GimbalDeviceError.COMMS_ERROR in rig.out.failure_flags() and rig.states() == [IDLE, IDLE]
+
+
+def test_error_bits_map_to_gimbal_device_flags():
+    assert failure_flags_of(AxisError.ENCODER_FAILED, encoder_error=0x80) == GimbalDeviceError.ENCODER_ERROR
+    assert failure_flags_of(AxisError.MOTOR_FAILED, motor_error=0x1000) == GimbalDeviceError.MOTOR_ERROR
+    assert failure_flags_of(AxisError.DC_BUS_UNDER_VOLTAGE) == GimbalDeviceError.POWER_ERROR
+    assert failure_flags_of(AxisError.WATCHDOG_TIMER_EXPIRED) == GimbalDeviceError.COMMS_ERROR
+    assert failure_flags_of(AxisError.ESTOP_REQUESTED) == GimbalDeviceError.SOFTWARE_ERROR
+
+
+# ---------------------------------------------------------------- config and the byte budget
+
+
+def test_the_default_command_rate_fits_usb_and_a_921600_uart():
+    cfg = config.default_config()["motors"]
+    assert cfg["backend"] == "odrive"
+    od = cfg["odrive"]
+    for line in ("usb", "uart"):
+        od["line"] = line
+        b = line_budget(od)
+        assert b.use <= od["max_line_use"] and b.max_rate_hz > od["command_rate_hz"]
+    assert "ODrive UART 921600 baud: 409.6 Hz" in budget_text(cfg)
+    assert validate(cfg, config.default_config()) == []
+
+
+def test_a_rate_the_line_cannot_carry_is_a_config_error_naming_keys(tmp_path):
+    f = tmp_path / "slow.yaml"
+    f.write_text("motors:\n  odrive:\n    line: uart\n    baud: 115200\n")
+    with pytest.raises(ConfigError) as err:
+        config.load(f)
+    text = str(err.value)
+    assert "motors.odrive.command_rate_hz" in text and "motors.odrive.baud" in text and "at most" in text
+    f.write_text("motors:\n  odrive:\n    line: uart\n    baud: 115200\n    command_rate_hz: 51.2\n")
+    assert config.load(f)["motors"]["odrive"]["command_rate_hz"] == 51.2
+
+
+def test_the_factory_needs_the_line_for_an_odrive():
+    from mavgimbal.motors import MotorLineMissing
+
+    cfg = config.default_config()["motors"]
+    with pytest.raises(MotorLineMissing, match="motors.odrive.port"):
+        make_motor_output(cfg, SimClock())
+    _, line = odrive_on_pipe()
+    assert isinstance(make_motor_output(cfg, SimClock(), transport=line), OdriveOutput)
+
+
+# ---------------------------------------------------------------- in the simulation (the default path)
+
+
+def _run(sim, seconds: float) -> None:
+    from sitl.simulation import SAMPLE_PERIOD_S
+
+    clock = sim.clock
+    for _ in range(int(round(seconds / SAMPLE_PERIOD_S))):
+        t = clock.now_s() + SAMPLE_PERIOD_S
+        clock.advance_to(t)
+        sim.step(t, SAMPLE_PERIOD_S)
+
+
+def test_the_simulation_runs_the_odrive_backend_over_its_line_and_reports_it():
+    from sitl.simulation import SimOptions, Simulation
+
+    sim = Simulation(SimOptions(scenario="sway", duration_s=3.0))
+    summary = sim.run()
+    motors = summary["motors"]
+    assert motors["backend"] == "odrive" and motors["command_rate_hz"] == 409.6 and motors["phase"] == "running"
+    assert motors["counters"]["batches"] > 1000 and motors["counters"]["desync"] == 0
+    assert summary["los_error_deg"]["pitch"]["rms"] < 1.0
+
+
+def test_in_the_simulation_a_driver_fault_reaches_the_gimbal_flags_and_a_dead_imu_idles_the_axes():
+    from sitl.simulation import SimOptions, Simulation
+
+    sim = Simulation(SimOptions(scenario="sway", duration_s=10.0))
+    _run(sim, 1.0)
+    sim.motor_twin.inject_encoder_error(1)
+    _run(sim, 0.2)
+    assert GimbalDeviceError.ENCODER_ERROR in sim.app.state().failure_flags
+    assert [a.current_state for a in sim.motor_twin.axes] == [IDLE, IDLE]
+
+    sim = Simulation(SimOptions(scenario="sway", duration_s=10.0))
+    _run(sim, 1.0)
+    sim.sensor.inject_fault(stall=True)
+    _run(sim, 0.5)
+    assert [a.current_state for a in sim.motor_twin.axes] == [CLOSED_LOOP, CLOSED_LOOP]  # held at first
+    _run(sim, 1.0)
+    assert [a.current_state for a in sim.motor_twin.axes] == [IDLE, IDLE]
+    assert sim.app.state().failure_flags != GimbalDeviceError.NONE
