@@ -18,18 +18,26 @@ log = logging.getLogger("mavgimbal.run")
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("run", help="run on the companion computer with the real IMU and autopilot",
                               description="Run the gimbal on hardware: ADIS16350 on SPI, the autopilot on a "
-                              "MAVLink connection, servo outputs through the autopilot.")
+                              "MAVLink connection, the motors on an ODrive (USB/UART) or as servo outputs through the "
+                              "autopilot (motors.backend).")
     p.add_argument("--config", metavar="FILE", help="YAML config (see `mavgimbal config --default`)")
     p.set_defaults(func=run)
 
 
 def check_hardware(cfg: dict) -> None:
-    # the SPI node first: its absence is the commonest bring-up fault and says more than spidev's error;
-    # the autopilot connection is checked where it is opened (link.open_transport, via hardware.build_app)
+    # the device nodes first: their absence is the commonest bring-up fault and says more than spidev's
+    # or pyserial's error; every missing one is named at once. The autopilot connection is checked where
+    # it is opened (link.open_transport, via hardware.open_hardware_app).
+    missing = []
     spi = cfg["imu"]["spi_device"]
     if not os.path.exists(spi):
-        raise HardwareMissing(f"SPI device {spi} not found (imu.spi_device); is SPI enabled and the ADIS16350 "
-                              "wired?")
+        missing.append(f"SPI device {spi} not found (imu.spi_device); is SPI enabled and the ADIS16350 wired?")
+    motors = cfg["motors"]
+    if motors["backend"] == "odrive" and not os.path.exists(motors["odrive"]["port"]):
+        missing.append(f"no ODrive on {motors['odrive']['port']}: device not found (motors.odrive.port); is it "
+                       "plugged in (USB) or the UART enabled?")
+    if missing:
+        raise HardwareMissing("\n".join(missing))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,5 +51,6 @@ def run(args: argparse.Namespace) -> int:
 
         return run_hardware(cfg)
     except HardwareMissing as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        for line in str(exc).splitlines():
+            print(f"error: {line}", file=sys.stderr)
         return 1

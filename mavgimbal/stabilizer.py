@@ -568,6 +568,11 @@ class Stabilizer:
 
     # ------------------------------------------------------------ status
 
+    def hold_loops(self) -> None:
+        """The motors do not follow the commands yet (a driver still starting up): the rate integrators
+        stay at zero, so they do not wind up against joints that cannot move."""
+        self._i_y = self._i_z = 0.0
+
     def state(self, now_s: float, setpoint: GimbalSetpoint, carrier: CarrierState | None,
               joints_rad: tuple[float, float] | None, failure: GimbalDeviceError) -> GimbalState:
         est = self.attitude

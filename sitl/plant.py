@@ -218,6 +218,9 @@ class SimulatedMotors:
     def joint_rates_rad_s(self) -> tuple[float, float] | None:
         return (self.plant.pitch_rate_rad_s, self.plant.yaw_rate_rad_s)
 
+    def driving(self) -> bool:
+        return True
+
     def failure_flags(self) -> GimbalDeviceError:
         return GimbalDeviceError.NONE
 

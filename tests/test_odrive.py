@@ -307,3 +307,9 @@ def test_in_the_simulation_a_driver_fault_reaches_the_gimbal_flags_and_a_dead_im
     _run(sim, 1.0)
     assert [a.current_state for a in sim.motor_twin.axes] == [IDLE, IDLE]
     assert sim.app.state().failure_flags != GimbalDeviceError.NONE
+
+
+def test_a_clean_start_is_one_start():
+    rig = Rig()
+    rig.run(DRIVE, 1.0)
+    assert rig.out.counters["restarts"] == 0 and rig.out.failure_flags() == GimbalDeviceError.NONE

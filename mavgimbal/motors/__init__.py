@@ -21,10 +21,11 @@ from mavgimbal.motors import odrive, servo
 from mavgimbal.motors.base import MotorCommand, MotorOutput, MotorState
 from mavgimbal.schema import ConfigError, Key, Section
 
-__all__ = ["CONFIG", "BACKENDS", "MotorCommand", "MotorOutput", "MotorState", "make_motor_output", "validate",
-           "open_motor_transport", "budget_text", "MotorLineMissing"]
+__all__ = ["BACKENDS", "CONFIG", "MOTOR_TRANSPORT", "ODRIVE", "MotorCommand", "MotorLineMissing", "MotorOutput",
+           "MotorState", "budget_text", "make_motor_output", "open_motor_transport", "validate"]
 
 ODRIVE = "odrive"
+MOTOR_TRANSPORT = "motors"  # the name of the motor driver's line among the composition root's transports
 BACKENDS = (ODRIVE, servo.ARDUPILOT, servo.PX4)
 
 CONFIG: Section = {

@@ -48,6 +48,10 @@ class MotorOutput(Protocol):
 
     def joint_rates_rad_s(self) -> tuple[float, float] | None: ...
 
+    def driving(self) -> bool:
+        """True while the joints follow the commands (False: a driver starting up, faulted or lost)."""
+        ...
+
     def failure_flags(self) -> GimbalDeviceError:
         """The backend's current faults (driver errors, a silent line), GIMBAL_DEVICE_ERROR_FLAGS bits."""
         ...

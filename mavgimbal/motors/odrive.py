@@ -362,13 +362,16 @@ class OdriveOutput:
         self._await_since_s = 0.0
         self.counters = {"batches": 0, "bad_checksum": 0, "desync": 0, "error_replies": 0, "restarts": 0,
                          "bytes_out": 0, "bytes_in": 0}
-        self._start(clock.now_s())
+        self._started = False  # the line is first spoken to on the first command (the app's first cycle)
 
     # ------------------------------------------------------------ MotorOutput
 
     def command(self, cmd: MotorCommand) -> None:
         now = self.clock.now_s()
         self.state = cmd.state
+        if not self._started:
+            self._started = True
+            self._start(now)
         phase = self.phase
         if phase is Phase.RUNNING:
             # the line is read and written once per command period (the replies to a batch are in by
@@ -394,7 +397,7 @@ class OdriveOutput:
                 if self._outstanding < 3:
                     self._write(self._feedback_lines)
                     self._outstanding += 1
-        elif now >= self._retry_s:  # LOST
+        elif phase is Phase.LOST and now >= self._retry_s:
             self._retry_s = now + _RETRY_S
             try:
                 self.transport.reopen()
@@ -415,6 +418,9 @@ class OdriveOutput:
             return None
         a, b = self.p.pitch, self.p.yaw
         return (a.direction * self._vel_turns[0] * TWO_PI, b.direction * self._vel_turns[1] * TWO_PI)
+
+    def driving(self) -> bool:
+        return self.phase is Phase.RUNNING and self._closed_loop
 
     def failure_flags(self) -> GimbalDeviceError:
         return self.flags

@@ -36,13 +36,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mavgimbal.clock import Clock
 from mavgimbal.mavlink_dialect import mavlink
 from mavgimbal.motors.base import MotorCommand, MotorState
 from mavgimbal.schema import ConfigError, Key, Section
 from mavgimbal.types import GimbalDeviceError
+
+if TYPE_CHECKING:
+    from mavgimbal.vehicle import Identity
 
 # the values of the config's motors.backend
 ARDUPILOT = "ardupilot-servo"
@@ -175,13 +178,14 @@ def set_actuator_message(target_system: int, target_component: int, values: dict
 class ServoOutput:
     """`motors.MotorOutput` over the autopilot's servo outputs.
 
-    `send` takes each pymavlink message (the app passes its autopilot link's `send`). The commands
-    are addressed to the autopilot's system id: `identity.system_id` when an identity is given (the one
-    the vehicle module learns; read at each send), else `target_system`.
+    `send` takes each pymavlink message (the app passes its autopilot link's `send`);
+    the commands are addressed to the autopilot: our own system (`identity`, shared with the links, read
+    at each send), or the fixed `target_system` when no identity is given.
     """
 
     def __init__(self, params: ServoParams, clock: Clock, send: Callable[[Any], None], target_system: int = 1,
-                 initial_angles_rad: tuple[float, float] = (0.0, 0.0), identity: Any = None) -> None:
+                 initial_angles_rad: tuple[float, float] = (0.0, 0.0), *,
+                 identity: Identity | None = None) -> None:
         self.p = params
         self.clock = clock
         self.send = send
@@ -197,6 +201,14 @@ class ServoOutput:
         self._sent: dict[str, int | None] = {"pitch": None, "yaw": None}  # pulse widths last sent, 0 = off
         self._sent_at_s: dict[str, float] = {"pitch": -math.inf, "yaw": -math.inf}
         self.messages_sent = 0
+
+    @property
+    def target_system(self) -> int:
+        return self.identity.effective_system_id if self.identity is not None else self._target_system
+
+    @target_system.setter
+    def target_system(self, system_id: int) -> None:
+        self._target_system = system_id
 
     # ------------------------------------------------------------ MotorOutput
 
@@ -222,6 +234,9 @@ class ServoOutput:
     def joint_rates_rad_s(self) -> tuple[float, float] | None:
         return (self.pitch_rate_rad_s, self.yaw_rate_rad_s)
 
+    def driving(self) -> bool:
+        return True  # nothing to know: the autopilot does not confirm the outputs
+
     def failure_flags(self) -> GimbalDeviceError:
         return GimbalDeviceError.NONE  # the autopilot reports no servo faults over MAVLink
 
@@ -230,16 +245,6 @@ class ServoOutput:
 
     def describe(self) -> dict[str, object]:
         return {"backend": self.p.autopilot, "command_rate_hz": self.p.send_rate_hz}
-
-    @property
-    def target_system(self) -> int:
-        if self.identity is not None:
-            return int(self.identity.system_id) or self._target_system  # 0 until the autopilot is heard
-        return self._target_system
-
-    @target_system.setter
-    def target_system(self, system_id: int) -> None:
-        self._target_system = system_id
 
     # ------------------------------------------------------------ internals
 
