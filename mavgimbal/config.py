@@ -7,16 +7,26 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimator, gimbal_protocol, imu_adis, link, motors, stabilizer
-from mavgimbal.schema import ConfigError, Section, defaults, render_default, validate
+from mavgimbal import estimation, gimbal_protocol, imu_adis, link, motors, stabilizer
+from mavgimbal.schema import ConfigError, Section, Validator, defaults, render_default, validate
 
 SCHEMA: Section = {
     "link": link.CONFIG,
     "imu": imu_adis.CONFIG,
     "stabilizer": stabilizer.CONFIG,
-    "estimator": estimator.CONFIG,
+    "estimator": estimation.CONFIG,
     "protocol": gimbal_protocol.CONFIG,
     "motors": motors.CONFIG,
+}
+
+# Each module's cross-field rules (its `validate(section_cfg, full_cfg)`), by section path: what the
+# keys' own ranges cannot say (min < max, a rate the part can run, a key file that loads), checked at
+# load so `config --check`, `sim` and `run` refuse the same files with the same messages.
+VALIDATORS: dict[str, Validator] = {
+    "link": link.validate,
+    "imu": imu_adis.validate,
+    "stabilizer": stabilizer.validate,
+    "motors": motors.validate,  # the motor line's byte budget; servo calibration and ranges vs advertised limits
 }
 
 HEADER = """\
@@ -27,6 +37,11 @@ HEADER = """\
 
 def default_config() -> dict[str, Any]:
     return defaults(SCHEMA)
+
+
+def check(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Validate an already assembled config dict (as `load` does a file); raises ConfigError."""
+    return validate(SCHEMA, cfg, validators=VALIDATORS)
 
 
 def default_text() -> str:
@@ -49,6 +64,4 @@ def load(path: str | Path | None) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError([f"{p}: not valid YAML{where}: {problem}"]) from None
-    cfg = validate(SCHEMA, data)
-    motors.check(cfg)  # cross-field: the motor line's byte budget, servo ranges vs advertised limits
-    return cfg
+    return validate(SCHEMA, data, validators=VALIDATORS)

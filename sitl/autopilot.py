@@ -38,6 +38,8 @@ class SimulatedAutopilot:
         self._next_s[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = boot_s
         self.received: list[Any] = []
         self.keep_received = False
+        # the servo outputs (sitl.servo.AutopilotServoOutputs) when the gimbal's servos hang on this autopilot
+        self.servo_outputs: Any = None
 
     def _poll(self, now_s: float) -> None:
         data = self.transport.read()
@@ -57,9 +59,17 @@ class SimulatedAutopilot:
                 else:
                     result = mavlink.MAV_RESULT_DENIED
                 self.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+            elif msg.get_type() == "COMMAND_LONG" and self.servo_outputs is not None \
+                    and msg.target_system in (0, self.mav.srcSystem):
+                result = self.servo_outputs.handle(msg)  # DO_SET_SERVO / DO_SET_ACTUATOR (sitl.servo)
+                if result is not None:
+                    self.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                              msg.get_srcComponent())
 
     def step(self, now_s: float, truth: CarrierTruth) -> None:
         self._poll(now_s)
+        if self.servo_outputs is not None:
+            self.servo_outputs.advance(now_s)
         boot_ms = int((now_s - self.boot_s) * 1000)
         if now_s >= self._next_heartbeat_s:
             self._next_heartbeat_s += 1.0

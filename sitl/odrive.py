@@ -38,7 +38,7 @@ from functools import reduce
 from operator import xor
 from typing import Any
 
-from mavgimbal.link import MemoryTransport, memory_pipe
+from mavgimbal.link import MemoryTransport
 
 TWO_PI = 2.0 * math.pi
 
@@ -119,10 +119,18 @@ class TwinAxis:
     # JointDriver
     def joint_rate(self, rate_rad_s: float, angle_rad: float, inertia_kg_m2: float, other_accel_rad_s2: float,
                    dt_s: float) -> float:
+        new = self._joint_rate(rate_rad_s, angle_rad, inertia_kg_m2, other_accel_rad_s2, dt_s)
+        # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`)
         c = self.c
         d = c.encoder_direction
-        self.pos_estimate = round((c.encoder_offset_turns + d * angle_rad / TWO_PI) * c.cpr) / c.cpr
-        self.vel_estimate = d * rate_rad_s / TWO_PI
+        self.pos_estimate = round((c.encoder_offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * c.cpr) / c.cpr
+        self.vel_estimate = d * new / TWO_PI
+        return new
+
+    def _joint_rate(self, rate_rad_s: float, angle_rad: float, inertia_kg_m2: float, other_accel_rad_s2: float,
+                    dt_s: float) -> float:
+        c = self.c
+        d = c.encoder_direction
         if self.current_state != CLOSED_LOOP:
             self.torque_nm = 0.0
             return rate_rad_s + dt_s * other_accel_rad_s2
@@ -158,8 +166,9 @@ class SimulatedOdrive:
     `axes[pitch_axis]`, `axes[yaw_axis]` (see `attach`)."""
 
     def __init__(self, transport: MemoryTransport, axes: tuple[TwinAxisConfig, TwinAxisConfig] | None = None,
-                 seed: int = 0, firmware: tuple[int, int, int] = FIRMWARE) -> None:
+                 seed: int = 0, firmware: tuple[int, int, int] = FIRMWARE, clock: Any = None) -> None:
         self.transport = transport
+        self.clock = clock
         cfgs = axes or (TwinAxisConfig(), TwinAxisConfig(vel_gain=1.45, vel_integrator_gain=91.0))
         self.axes = [TwinAxis(c) for c in cfgs]
         self.firmware = firmware
@@ -217,7 +226,10 @@ class SimulatedOdrive:
 
     # ------------------------------------------------------------ the loop
 
-    def service(self, now_s: float) -> None:
+    def service(self, now_s: float | None = None) -> None:
+        """Take what arrived and answer it, then run the watchdogs (`now_s` None: the board's clock)."""
+        if now_s is None:
+            now_s = self.clock.now_s()
         self._now_s = now_s
         t = self.transport
         if not t.closed:
@@ -477,8 +489,26 @@ class SimulatedOdrive:
             self._respond("not implemented", use_ck)
 
 
-def odrive_on_pipe(seed: int = 0, **kwargs: Any) -> tuple[SimulatedOdrive, MemoryTransport]:
-    """A simulated ODrive on one end of an in-memory byte pipe, and the host's end."""
-    board_end, host_end = memory_pipe()
+class _UsbHostEnd(MemoryTransport):
+    """The host's end of the USB line: the board handles each write at once (a USB CDC exchange takes
+    well under a control cycle), so a reply is there for the host's next read."""
+
+    board: SimulatedOdrive | None = None
+
+    def write(self, data: bytes) -> None:
+        super().write(data)
+        if self.board is not None:
+            self.board.service()
+
+
+def odrive_on_pipe(seed: int = 0, clock: Any = None, **kwargs: Any) -> tuple[SimulatedOdrive, MemoryTransport]:
+    """A simulated ODrive on one end of an in-memory byte pipe, and the host's end. With a `clock` the
+    board answers each write at once (USB CDC); without, only when `service` is called."""
+    board_end = MemoryTransport()
+    host_end = _UsbHostEnd() if clock is not None else MemoryTransport()
+    board_end.peer, host_end.peer = host_end, board_end
     board_end.description, host_end.description = "simulated ODrive (board end)", "simulated ODrive (USB CDC)"
-    return SimulatedOdrive(board_end, seed=seed, **kwargs), host_end
+    board = SimulatedOdrive(board_end, seed=seed, clock=clock, **kwargs)
+    if isinstance(host_end, _UsbHostEnd):
+        host_end.board = board
+    return board, host_end

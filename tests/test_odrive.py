@@ -38,7 +38,7 @@ class Rig:
 
     def __init__(self, params: OdriveParams | None = None, **board: object) -> None:
         self.clock = SimClock()
-        self.board, self.line = odrive_on_pipe(seed=1, **board)  # type: ignore[arg-type]
+        self.board, self.line = odrive_on_pipe(seed=1, clock=self.clock, **board)  # type: ignore[arg-type]
         self.plant = GimbalPlant()
         p = params or OdriveParams()
         self.board.attach(self.plant, p.pitch.axis, p.yaw.axis)
@@ -49,7 +49,7 @@ class Rig:
         for _ in range(int(round(seconds / DT))):
             self.t += DT
             self.clock.advance_to(self.t)
-            self.board.service(self.t)
+            self.board.service()
             self.plant.step(DT, STILL)
             if app:
                 self.out.command(cmd)

@@ -6,9 +6,9 @@
   outputs (MAV_CMD_DO_SET_SERVO / MAV_CMD_DO_SET_ACTUATOR); joint angles are the commanded ones;
 * the simulation's ideal driver, `sitl.plant.SimulatedMotors`, for comparisons.
 
-`make_motor_output` builds the configured one; `validate` is the section's cross-field check (the
-line's byte budget, the servo ranges against the advertised limits); `budget_text` is what
-`config --check` prints.
+`make_motor_output` builds the configured one; `validate` is the section's cross-field check, run by
+`config.load` (the line's byte budget, the servo calibration and ranges against the advertised
+limits); `budget_text` is what `config --check` prints.
 """
 
 from __future__ import annotations
@@ -55,8 +55,13 @@ def validate(section: dict[str, Any], full: dict[str, Any] | None = None, path: 
     """Cross-field problems of a validated `motors` section (each names its key and what is allowed)."""
     backend = section["backend"]
     if backend == ODRIVE:
-        return odrive.config_problems(section["odrive"], f"{path}.odrive")
-    problems: list[str] = []
+        problems = odrive.config_problems(section["odrive"], f"{path}.odrive")
+        try:  # the servo calibration is checked whatever the backend: a file is right or wrong as a whole
+            servo.ServoParams.from_config(section["servo"], servo.ARDUPILOT, f"{path}.servo")
+        except ConfigError as exc:
+            problems += exc.problems
+        return problems
+    problems = []
     try:
         params = servo.ServoParams.from_config(section["servo"], backend, f"{path}.servo")
     except ConfigError as exc:
@@ -74,13 +79,6 @@ def validate(section: dict[str, Any], full: dict[str, Any] | None = None, path: 
                             f"stabilizer.{hi_key} {limits[hi_key]:g}° (allowed: >= {limits[hi_key]:g}, or lower "
                             f"stabilizer.{hi_key} to {hi:g})")
     return problems
-
-
-def check(cfg: dict[str, Any]) -> None:
-    """Raise ConfigError with every cross-field problem of the whole config's `motors` section."""
-    problems = validate(cfg["motors"], cfg)
-    if problems:
-        raise ConfigError(problems)
 
 
 def budget_text(section: dict[str, Any]) -> str:

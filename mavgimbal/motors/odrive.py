@@ -40,6 +40,7 @@ OFF and `close()` command AXIS_STATE_IDLE (1): no torque.
 
 from __future__ import annotations
 
+import collections
 import enum
 import logging
 import math
@@ -324,6 +325,7 @@ class StartupFailed(Exception):
 
 
 _RETRY_S = 0.5  # a lost line is tried again this often
+_MAX_EXTRAPOLATION_S = 0.01  # an older report (a late reply) is not carried further
 
 
 class OdriveOutput:
@@ -352,6 +354,8 @@ class OdriveOutput:
         self._vel_turns = [0.0, 0.0]
         self._batch: list[str] = []
         self._outstanding = 0
+        self._sent_s: collections.deque[float] = collections.deque(maxlen=4)  # send times of open batches
+        self._feedback_t_s = clock.now_s()
         self._batches = 0
         self._next_send_s = -math.inf
         self._last_reply_s = clock.now_s()
@@ -379,9 +383,11 @@ class OdriveOutput:
             if now + 1e-6 < self._next_send_s:
                 return
             self._next_send_s = max(self._next_send_s + self._period_s, now - self._period_s)
+            # send, then read: what has come back by now (on USB the replies to the batch before;
+            # a board that answers at once, this batch's too)
+            self._send_batch(cmd)
             if not self._receive(now) or self.phase is not Phase.RUNNING:
                 return
-            self._send_batch(cmd)
             if now - self._last_reply_s > self.p.reply_timeout_s:
                 self._lose(now, f"no reply for {now - self._last_reply_s:.3f} s")
             return
@@ -397,6 +403,7 @@ class OdriveOutput:
                 if self._outstanding < 3:
                     self._write(self._feedback_lines)
                     self._outstanding += 1
+                    self._sent_s.append(now)
         elif phase is Phase.LOST and now >= self._retry_s:
             self._retry_s = now + _RETRY_S
             try:
@@ -407,11 +414,17 @@ class OdriveOutput:
             self._start(now)
 
     def joint_angles_rad(self) -> tuple[float, float] | None:
+        """The encoders' positions carried to now by their velocities: a report describes the joints
+        when its request went out, up to a command period or two ago (at most `_MAX_EXTRAPOLATION_S`)."""
         pp, py = self._pos_turns
         if pp is None or py is None:
             return None
+        age = self.clock.now_s() - self._feedback_t_s
+        age = 0.0 if age < 0.0 else (_MAX_EXTRAPOLATION_S if age > _MAX_EXTRAPOLATION_S else age)
+        vp, vy = self._vel_turns
         a, b = self.p.pitch, self.p.yaw
-        return (a.direction * (pp - a.zero_offset_turns) * TWO_PI, b.direction * (py - b.zero_offset_turns) * TWO_PI)
+        return (a.direction * (pp + vp * age - a.zero_offset_turns) * TWO_PI,
+                b.direction * (py + vy * age - b.zero_offset_turns) * TWO_PI)
 
     def joint_rates_rad_s(self) -> tuple[float, float] | None:
         if self._pos_turns[0] is None:
@@ -505,14 +518,15 @@ class OdriveOutput:
             # the error poll's reply (or its failure) closes a batch
             self._outstanding = max(0, self._outstanding - 1)
             batch, self._batch = self._batch, []
+            t_s = self._batch_sent_s()
             if self.phase is Phase.FAULT:
                 if len(batch) == 2:
-                    self._take_feedback(batch)
+                    self._take_feedback(batch, t_s)
                 return
             if len(batch) != 2 or text.startswith(ERROR_REPLIES) or text == "\x00":
                 self.counters["desync"] += 1
                 return
-            self._take_feedback(batch)
+            self._take_feedback(batch, t_s)
             self.counters["batches"] += 1
             try:
                 err = int(text)
@@ -524,14 +538,19 @@ class OdriveOutput:
         else:
             self._batch.append(text)
             if self.phase is Phase.FAULT and len(self._batch) == 2:
-                self._take_feedback(self._batch)
+                self._take_feedback(self._batch, self._batch_sent_s())
                 self._batch = []
                 self._outstanding = max(0, self._outstanding - 1)
             elif len(self._batch) > 2:
                 self._batch = self._batch[-2:]
                 self.counters["desync"] += 1
 
-    def _take_feedback(self, batch: list[str]) -> None:
+    def _batch_sent_s(self) -> float:
+        """When the oldest open batch went out (its replies describe that moment)."""
+        return self._sent_s.popleft() if self._sent_s else self.clock.now_s()
+
+    def _take_feedback(self, batch: list[str], t_s: float) -> None:
+        self._feedback_t_s = t_s
         for i, line in enumerate(batch):
             parts = line.split()
             if len(parts) != 2:
@@ -573,6 +592,7 @@ class OdriveOutput:
             self._batches += 1
             lines += self._feedback_lines + self._error_lines[self._batches & 1]
             self._outstanding += 1
+            self._sent_s.append(self.clock.now_s())
         if lines:
             self._write(lines)
 
@@ -597,6 +617,7 @@ class OdriveOutput:
         self._rx.clear()
         self._batch = []
         self._outstanding = 0
+        self._sent_s.clear()
         self._script = None
         self._awaiting = None
         self._closed_loop = False
@@ -652,6 +673,7 @@ class OdriveOutput:
         self._closed_loop = False
         self._batch = []
         self._outstanding = 0
+        self._sent_s.clear()
 
     def _fault_from_running(self, axis_error: int, now: float) -> None:
         """An axis reported an error: idle both, read what it was, latch the flags."""
@@ -660,6 +682,7 @@ class OdriveOutput:
         self._skip_lines = max(0, 3 * self._outstanding - len(self._batch))
         self._batch = []
         self._outstanding = 0
+        self._sent_s.clear()
         self.phase = Phase.STARTING
         self.flags = failure_flags_of(axis_error)
         self._script = self._diagnose()
@@ -674,6 +697,16 @@ class OdriveOutput:
         if reply is None or reply == "\x00" or reply.startswith(ERROR_REPLIES):
             raise StartupFailed(GimbalDeviceError.SOFTWARE_ERROR, f"reading {prop}: {reply!r}")
         return reply
+
+    def _read_feedback(self) -> Generator[tuple[str, bool], str | None, None]:
+        """Both encoders (``f``), so the joint angles are known before the axes are driven."""
+        replies = []
+        for axis in self._axes:
+            reply = yield (f"f {axis}", True)
+            if reply is None or reply == "\x00" or reply.startswith(ERROR_REPLIES):
+                raise StartupFailed(GimbalDeviceError.SOFTWARE_ERROR, f"f {axis}: {reply!r}")
+            replies.append(reply)
+        self._take_feedback(replies, self.clock.now_s())
 
     def _read_int(self, prop: str) -> Generator[tuple[str, bool], str | None, int]:
         text = yield from self._read(prop)
@@ -717,6 +750,7 @@ class OdriveOutput:
         if (major, minor) != (0, 5):
             raise StartupFailed(GimbalDeviceError.SOFTWARE_ERROR,
                                 f"firmware {self.firmware}: this backend speaks the 0.5.x ASCII protocol")
+        yield from self._read_feedback()
         for axis in self._axes:
             errors = yield from self._axis_errors(axis)
             if errors[0] & ~AxisError.WATCHDOG_TIMER_EXPIRED or any(errors[1:]):
@@ -748,6 +782,7 @@ class OdriveOutput:
             while True:
                 yield (f"u {self._axes[0]}", False)
                 yield (f"u {self._axes[1]}", False)
+                yield from self._read_feedback()
                 state = yield from self._read_int(f"axis{axis}.current_state")
                 if state == AXIS_STATE_CLOSED_LOOP_CONTROL:
                     break
