@@ -7,7 +7,7 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimation, gimbal_protocol, imu_adis, link, motors, stabilizer
+from mavgimbal import estimation, gimbal_protocol, imu_adis, link, motors, params, service, stabilizer
 from mavgimbal.schema import ConfigError, Section, Validator, defaults, render_default, validate
 
 SCHEMA: Section = {
@@ -17,6 +17,8 @@ SCHEMA: Section = {
     "estimator": estimation.CONFIG,
     "protocol": gimbal_protocol.CONFIG,
     "motors": motors.CONFIG,
+    "params": params.CONFIG,
+    "service": service.CONFIG,
 }
 
 # Each module's cross-field rules (its `validate(section_cfg, full_cfg)`), by section path: what the
@@ -27,7 +29,24 @@ VALIDATORS: dict[str, Validator] = {
     "imu": imu_adis.validate,
     "stabilizer": stabilizer.validate,
     "motors": motors.validate,  # the motor line's byte budget; servo calibration and ranges vs advertised limits
+    "service": service.validate,
 }
+
+# keys that moved: a config still using the old place is told where the key lives now
+MOVED: dict[tuple[str, str], str] = {
+    ("stabilizer", "carrier_timeout_s"): "link.carrier_timeout_s (one staleness rule for all the autopilot's "
+                                         "data)",
+}
+
+
+def moved_keys(data: Any) -> list[str]:
+    """One problem per moved key found in the raw YAML data."""
+    if not isinstance(data, dict):
+        return []
+    return [f"{section}.{key}: moved to {where}; set it there"
+            for (section, key), where in MOVED.items()
+            if isinstance(data.get(section), dict) and key in data[section]]
+
 
 HEADER = """\
 # mavgimbal configuration (YAML). Every key is optional; a missing key takes the default shown.
@@ -64,4 +83,8 @@ def load(path: str | Path | None) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError([f"{p}: not valid YAML{where}: {problem}"]) from None
-    return validate(SCHEMA, data, validators=VALIDATORS)
+    moved = moved_keys(data)
+    if moved:
+        raise ConfigError(moved)
+    # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's
+    return validate(SCHEMA, params.merge_stored(data, p), validators=VALIDATORS)

@@ -7,10 +7,11 @@ One `update` per IMU sample (819.2 Hz):
    accelerometer, and the bias-corrected gyro rate. The default is `estimation.DEFAULT`; `gyro` is
    plain gyro integration, kept for comparison (bench/bench_closed_loop.py compares them all).
 2. **Carrier fusion**: the autopilot's attitude and body rates (`CarrierState`, from
-   AUTOPILOT_STATE_FOR_GIMBAL_DEVICE or ATTITUDE, whichever the link has) are time-aligned: the link
-   puts each message's own timestamp on our clock (`t_s`), and the stabilizer extrapolates rates and
-   heading from `t_s` to the IMU sample's time with the rate of change seen between the last two
-   messages. Data older than `carrier_timeout_s` (0.5 s, protocol §14 H 55) is stale: feedforward off,
+   AUTOPILOT_STATE_FOR_GIMBAL_DEVICE or ATTITUDE, whichever the autopilot sends) are time-aligned: the
+   vehicle module puts each message's own timestamp on our clock (`t_s`), and the stabilizer
+   extrapolates rates and heading from `t_s` to the IMU sample's time with the rate of change seen
+   between the last two messages. The vehicle module publishes no attitude once its data is stale
+   (`link.carrier_timeout_s`, 0.5 s, protocol §14 H 55); then feedforward is off,
    earth-frame yaw unavailable (the camera's earth yaw is then dead-reckoned from the gyro so a locked
    yaw keeps its line of sight), and stabilization goes on from the IMU alone.
 3. **Joint angles** θh, θp from the motor backend where it knows them (encoders, servo positions),
@@ -75,8 +76,6 @@ CONFIG: Section = {
     "max_joint_rate_dps": Key(400.0, "largest joint rate commanded to the motors", float, min=1.0, max=3000.0),
     "control_divisor": Key(1, "run the control loops on every n-th IMU sample (estimator: every sample)", int,
                            min=1, max=64),
-    "carrier_timeout_s": Key(0.5, "autopilot data older than this is not used (feedforward off, no earth yaw)",
-                             float, min=0.05, max=10.0),
     "feedforward": Key(True, "use the autopilot's carrier rates as feedforward (eq. 15-16)"),
     "estimator": Key(estimation.DEFAULT, "attitude estimator (mavgimbal.estimation; its parameters are the "
                      "section estimator.<name>): " + ", ".join(estimation.ESTIMATORS) + "; gyro = gyro "
@@ -120,7 +119,6 @@ class StabilizerParams:
     max_rate_dps: float = 120.0
     max_joint_rate_dps: float = 400.0
     control_divisor: int = 1
-    carrier_timeout_s: float = 0.5
     feedforward: bool = True
     estimator: str = estimation.DEFAULT
     imu_lever_arm_m: tuple[float, float, float] | list[float] = (0.04, 0.0, 0.07)
@@ -158,21 +156,7 @@ class Stabilizer:
         self.attitude: AttitudeEstimator = estimation.make_estimator(
             p.estimator, (estimator_config or {}).get(p.estimator))
         self.shaper = SetpointShaper(p.shaper_params())
-        r = math.radians
-        self._ka = p.angle_gain_per_s
-        self._kp = p.rate_p_gain
-        self._ki = p.rate_i_gain_per_s
-        self._i_limit = r(p.integrator_limit_dps)
-        self._max_rate = r(p.max_rate_dps)
-        self._max_joint_rate = r(p.max_joint_rate_dps)
-        self._pitch_lim = (r(p.pitch_min_deg), r(p.pitch_max_deg))
-        self._yaw_lim = (-math.inf, math.inf) if p.yaw_continuous else (r(p.yaw_min_deg), r(p.yaw_max_deg))
-        lever = tuple(float(x) for x in p.imu_lever_arm_m)
-        if len(lever) != 3 or not all(math.isfinite(x) for x in lever):
-            raise ConfigError([f"stabilizer.imu_lever_arm_m: expected 3 finite numbers, got {list(p.imu_lever_arm_m)} "
-                               "(allowed: a list of 3 numbers)"])
-        self._lever = lever if any(lever) else None
-        self._feedforward = p.feedforward
+        self._take_params(p)
         self._i_y = 0.0  # rate integrators, pitch-frame y and z (rad/s)
         self._i_z = 0.0
         self._last_t: float | None = None
@@ -202,6 +186,49 @@ class Stabilizer:
         self._yaw_earth_known = False
         self.retracted = False
 
+    def _take_params(self, p: StabilizerParams) -> None:
+        lever = tuple(float(x) for x in p.imu_lever_arm_m)
+        if len(lever) != 3 or not all(math.isfinite(x) for x in lever):
+            raise ConfigError([f"stabilizer.imu_lever_arm_m: expected 3 finite numbers, got {list(p.imu_lever_arm_m)} "
+                               "(allowed: a list of 3 numbers)"])
+        r = math.radians
+        self._ka = p.angle_gain_per_s
+        self._kp = p.rate_p_gain
+        self._ki = p.rate_i_gain_per_s
+        self._i_limit = r(p.integrator_limit_dps)
+        self._max_rate = r(p.max_rate_dps)
+        self._max_joint_rate = r(p.max_joint_rate_dps)
+        self._pitch_lim = (r(p.pitch_min_deg), r(p.pitch_max_deg))
+        self._yaw_lim = (-math.inf, math.inf) if p.yaw_continuous else (r(p.yaw_min_deg), r(p.yaw_max_deg))
+        self._lever = lever if any(lever) else None
+        self._feedforward = p.feedforward
+
+    def apply_config(self, section_cfg: dict[str, Any]) -> None:
+        """New values of the `stabilizer` section (a MAVLink PARAM_SET), used from the next control cycle.
+
+        Checked whole before anything changes (ConfigError as from the config file). The loop state —
+        rate integrators (bounded by a new limit), carrier fusion, the estimator's attitude and bias,
+        the shaped references — is kept, so a gain change does not kick the camera. The estimator's
+        kind is not changed here (that needs a restart); its parameters are (`apply_estimator_config`).
+        """
+        p = StabilizerParams(**section_cfg)
+        shaper_params = p.shaper_params()
+        self._take_params(p)
+        self.p = p
+        self.shaper.apply_params(shaper_params)
+        il = self._i_limit
+        self._i_y = max(-il, min(il, self._i_y))
+        self._i_z = max(-il, min(il, self._i_z))
+
+    def apply_estimator_config(self, kind: str, section_cfg: dict[str, Any]) -> None:
+        """New parameters of estimator `kind` (its ``estimator.<kind>`` section). If it is the one running,
+        it is rebuilt from them and resumes from its saved state (attitude, bias, start-up time): only
+        the coefficients change. Another kind's parameters are used when it is selected (a restart)."""
+        new = estimation.make_estimator(kind, section_cfg)  # ConfigError before anything changes
+        if kind == self.p.estimator:
+            new.state = self.attitude.state
+            self.attitude = new
+
     # ------------------------------------------------------------ carrier
 
     def _fuse_carrier(self, carrier: CarrierState | None, now_s: float) -> tuple[float, float, float] | None:
@@ -209,7 +236,7 @@ class Stabilizer:
 
         Sets `fresh` and `heading_rad` (None when stale) as a side effect.
         """
-        if carrier is None or now_s - carrier.t_s > self.p.carrier_timeout_s:
+        if carrier is None:
             self.fresh = False
             self.heading_rad = None
             return None
@@ -446,7 +473,7 @@ class Stabilizer:
         est = self.attitude
         roll, pitch = est.roll_rad, est.pitch_rad
         jp, jy = joints_rad if joints_rad is not None else self.joints_rad
-        fresh = carrier is not None and now_s - carrier.t_s <= self.p.carrier_timeout_s
+        fresh = carrier is not None
         heading = self.heading_rad if fresh else None
         heading_rate = self._heading_rate if fresh and carrier is not None and \
             math.isfinite(carrier.heading_rate_rad_s) else None

@@ -39,7 +39,7 @@ from sitl.autopilot_motion import AutopilotMotion
 from sitl.ground_station import SimulatedGroundStation
 from sitl.motion import CarrierMotion
 from sitl.odrive import odrive_on_pipe
-from sitl.plant import GimbalPlant, SimulatedMotors
+from sitl.plant import GimbalPlant, PlantParams, SimulatedMotors
 from sitl.scenarios import DEFAULT_SCENARIO, SCENARIOS, sway_motion
 from sitl.servo import servo_rig
 
@@ -87,6 +87,7 @@ class SimOptions:
     # running on its own, would not see)
     motors: str | None = None
     autopilot_wait_s: float = 10.0  # behind a real autopilot: stop when nothing was heard from it this long
+    plant: PlantParams | None = None  # the simulated gimbal's mechanics (None: sitl.plant's defaults)
 
 
 class _Stats:
@@ -176,7 +177,7 @@ class Simulation:
 
         self.clock: SimClock | MonotonicClock = MonotonicClock() if options.realtime else SimClock()
         clock = self.clock
-        self.plant = GimbalPlant()
+        self.plant = GimbalPlant(options.plant)
         self.sensor = SimulatedAdis16350(clock, seed=options.seed)
         truth0 = self.motion.truth(0.0)
         plant_truth = self.plant.truth(truth0)
@@ -446,6 +447,7 @@ class Simulation:
             "imu_faults": dict(self.app.imu_faults),
             "imu_retries": self.app.imu_retries,
             "links": {name: link.stats() for name, link in self.app.links.items()},
+            "vehicle": self.app.vehicle.stats(),
         }
         if self.options.realtime:
             hist = self.periods
