@@ -86,5 +86,6 @@ def load(path: str | Path | None) -> dict[str, Any]:
     moved = moved_keys(data)
     if moved:
         raise ConfigError(moved)
-    # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's
-    return validate(SCHEMA, params.merge_stored(data, p), validators=VALIDATORS)
+    # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's; the control
+    # gains the motor backend is stable with stand in for any the file leaves out
+    return validate(SCHEMA, motors.with_backend_gains(params.merge_stored(data, p)), validators=VALIDATORS)

@@ -31,20 +31,30 @@ BACKENDS = (ODRIVE, servo.ARDUPILOT, servo.PX4)
 CONFIG: Section = {
     "backend": Key(ODRIVE, "what drives the joints: odrive = gimbal BLDC motors on an ODrive (ASCII protocol, "
                    "USB CDC or UART; encoder feedback); ardupilot-servo / px4-actuator = hobby servos on the "
-                   "autopilot's outputs (MAV_CMD_DO_SET_SERVO / MAV_CMD_DO_SET_ACTUATOR; slow pointing only)",
+                   "autopilot's outputs (MAV_CMD_DO_SET_SERVO / MAV_CMD_DO_SET_ACTUATOR; slow pointing only; "
+                   "their default gains: stabilizer angle_gain_per_s 5, rate_p_gain 0.3, rate_i_gain_per_s 10)",
                    str, choices=BACKENDS),
     "odrive": odrive.CONFIG,
     "servo": servo.CONFIG,
 }
 
-# The control gains each backend is stable with (stabilizer keys). A servo behind the autopilot is a
-# position servo with tens of milliseconds of delay and a 25 Hz update: the rate loop must be slow,
-# with no integral action worth the name, or it winds up against the servo's lag.
-DEFAULT_GAINS: dict[str, dict[str, float]] = {
-    ODRIVE: {},
-    servo.ARDUPILOT: {"angle_gain_per_s": 2.0, "rate_p_gain": 0.3, "rate_i_gain_per_s": 5.0},
-    servo.PX4: {"angle_gain_per_s": 2.0, "rate_p_gain": 0.3, "rate_i_gain_per_s": 5.0},
-}
+# The control gains each backend is stable with (stabilizer keys; the schema's defaults are the ODrive's,
+# a velocity-controlled drive). A servo behind the autopilot is a position servo reached at 25 Hz
+# through a 50 Hz output frame and its own ~8 Hz position loop: the rate loop must be slow and its
+# integral small, or it winds up against that lag and diverges (with the ODrive's gains it does).
+SERVO_GAINS = {"angle_gain_per_s": 5.0, "rate_p_gain": 0.3, "rate_i_gain_per_s": 10.0}
+DEFAULT_GAINS: dict[str, dict[str, float]] = {ODRIVE: {}, servo.ARDUPILOT: SERVO_GAINS, servo.PX4: SERVO_GAINS}
+
+
+def with_backend_gains(data: Any) -> Any:
+    """Raw config data with the configured backend's default gains for every gain it does not set."""
+    if not isinstance(data, dict) or not isinstance(data.get("motors"), dict):
+        return data
+    gains = DEFAULT_GAINS.get(data["motors"].get("backend"), {})
+    stab = data.get("stabilizer")
+    if not gains or (stab is not None and not isinstance(stab, dict)):
+        return data
+    return {**data, "stabilizer": {**gains, **(stab or {})}}
 
 
 class MotorLineMissing(RuntimeError):
