@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "mavgimbal.cmd_replay",
     "mavgimbal.cmd_point",
     "mavgimbal.cmd_tune",
+    "mavgimbal.cmd_calibrate",
 ]
 DEFAULT_COMMAND = "sim"
 

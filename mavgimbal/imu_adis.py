@@ -637,6 +637,11 @@ class Adis16350:
         if status & 0x0004:
             raise AdisError(f"ADIS16350 {what} failed: STATUS reports 'control register update failed'")
 
+    def wait_ready(self, what: str, duration_s: float) -> None:
+        """After a command that keeps the part busy (a precision autonull issued with `command` while the
+        caller goes on reading samples): wait until it answers again and check STATUS (AdisError)."""
+        self._flash_wait_check(what, duration_s)
+
     def flash_update(self) -> None:
         """COMMAND bit 3: store the NV registers; ~100 ms; STATUS bit 2 tells whether it worked."""
         self.read_register("STATUS")

@@ -42,9 +42,11 @@ class LockstepRunner:
             sim.step(t, SAMPLE_PERIOD_S)
 
 
-def simulated_gimbal(cfg: dict[str, Any], plant: PlantParams | None = None, seed: int = 0) -> Simulation:
-    """The simulated gimbal at rest, lockstep, as `tune --sim` and `calibrate --sim` use it."""
-    return Simulation(SimOptions(scenario="still", duration_s=1.0, seed=seed, config=cfg, plant=plant))
+def simulated_gimbal(cfg: dict[str, Any], plant: PlantParams | None = None, seed: int = 0,
+                     scenario: str = "still") -> Simulation:
+    """The simulated gimbal (carrier at rest unless `scenario` moves it), lockstep, as `tune --sim` and
+    `calibrate --sim` use it."""
+    return Simulation(SimOptions(scenario=scenario, duration_s=1.0, seed=seed, config=cfg, plant=plant))
 
 
 def measured_isolation_db(cfg: dict[str, Any], plant: PlantParams | None = None, axis: str = "pitch",
