@@ -147,11 +147,13 @@ def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transpor
 
 
 def route(links: Mapping[str, MavLink], outgoing: list[Outgoing]) -> None:
-    """Send each message on its link (a reply), or on every link (``link_name=None``)."""
+    """Send each message on its link (a reply), or on every link (``link_name=None``) but those in
+    ``exclude`` (links that asked for their own rate of that stream)."""
     for out in outgoing:
         if out.link_name is None:
-            for link in links.values():
-                link.send(out.msg)
+            for name, link in links.items():
+                if name not in out.exclude:
+                    link.send(out.msg)
         elif out.link_name in links:
             links[out.link_name].send(out.msg)
 
