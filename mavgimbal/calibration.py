@@ -78,6 +78,9 @@ class _Phase:
               joints_rad: tuple[float, float] | None, failure: GimbalDeviceError) -> GimbalState:
         return self.stabilizer.state(now_s, setpoint, carrier, joints_rad, failure)
 
+    def hold_loops(self) -> None:
+        """The motors do not follow yet (a driver starting up): nothing of ours winds up."""
+
 
 class StillWatch(_Phase):
     """Averages gyro and accelerometer while watching for motion (module doc, step 1)."""

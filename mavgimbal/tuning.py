@@ -135,6 +135,9 @@ class FrequencyResponseExperiment:
               joints_rad: tuple[float, float] | None, failure: GimbalDeviceError) -> GimbalState:
         return self.stabilizer.state(now_s, setpoint, carrier, joints_rad, failure)
 
+    def hold_loops(self) -> None:
+        """The motors do not follow yet (a driver starting up): nothing of ours winds up."""
+
     def result(self) -> AxisResponse:
         resp = tuple((s[0] / s[1]) if abs(s[1]) > 0 else complex("nan") for s in self._sums)
         return AxisResponse(self.axis, self.freqs, resp, math.degrees(self._moved))
@@ -189,6 +192,21 @@ def fit_plant(resp: AxisResponse) -> PlantModel:
     x = best.x
     err = float(np.sqrt(np.mean(np.abs((PlantModel(*x).response(w) - h) / np.abs(h)) ** 2)))
     return PlantModel(float(x[0]), float(x[1]), float(x[2]), err)
+
+
+MAX_FIT_ERROR = 0.35  # a worse fit is not the plant the design assumes: no gains from it
+
+
+def check_model(axis: str, model: PlantModel) -> PlantModel:
+    """Refuse to design on a model that does not describe the measured response (RuntimeError): gains
+    from it could be unstable. A motor path much slower than the experiment's band (hobby servos
+    through the autopilot) or a resonant frame gives such a response."""
+    if not model.fit_error <= MAX_FIT_ERROR:
+        raise RuntimeError(f"{axis}: the measured response does not fit a lag + delay (fit error "
+                           f"{100 * model.fit_error:.0f} % > {100 * MAX_FIT_ERROR:.0f} %): the motor path is "
+                           "slower than the experiment's 1-80 Hz, or the frame resonates; not tuned, keep the "
+                           "backend's default gains")
+    return model
 
 
 # ---------------------------------------------------------------- the loop and its margins
@@ -507,7 +525,7 @@ def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margi
             raise RuntimeError(f"{axis}: the carrier moved during the identification ({resp.moved_dps:.0f}°/s on "
                                "the other axes); keep the vehicle still and run again")
         report.responses[axis] = resp
-        report.models[axis] = fit_plant(resp)
+        report.models[axis] = check_model(axis, fit_plant(resp))
     report.design = design_gains(report.models, phase_margin_deg, gain_margin_db)
     report.current_margins = {a: margins(m, report.current) for a, m in report.models.items()}
     g = report.design.gains

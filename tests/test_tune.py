@@ -54,6 +54,18 @@ def test_identification_recovers_gain_time_constant_and_delay(seed: int) -> None
         assert fit.delay_s == pytest.approx(0.004 + DT, abs=0.0015)  # + the one-sample command latency
 
 
+def test_a_response_the_model_does_not_fit_is_refused() -> None:
+    # a resonant path (second order, ζ = 0.05 at 10 Hz) is not a lag + delay: no gains from it
+    f = np.array(tuning.EXPERIMENT_FREQS_HZ)
+    wn, s = 2 * np.pi * 10.0, 2j * np.pi * f
+    h = wn**2 / (s**2 + 2 * 0.05 * wn * s + wn**2)
+    fit = tuning.fit_plant(tuning.AxisResponse("pitch", tuple(f), tuple(h), 0.0))
+    with pytest.raises(RuntimeError, match="does not fit"):
+        tuning.check_model("pitch", fit)
+    good = tuning.fit_plant(_identify(tuning.PlantModel(0.9, 0.012, 0.004), "pitch", 0.5, 0))
+    assert tuning.check_model("pitch", good) is good
+
+
 def test_margins_of_a_known_loop_and_design_keeps_them() -> None:
     # with no delay and no lag the loop is G = K: margins are large; a long delay must lower the design
     fast = tuning.PlantModel(1.0, 0.002, 0.001)
