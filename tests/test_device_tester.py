@@ -1,7 +1,7 @@
 """§14.52 by emulation: the stages of MAVSDK's C++ ``gimbal_device_tester`` (examples/
 gimbal_device_tester, reference §9.1) replayed with a pymavlink peer against `mavgimbal sim --autopilot`
 in mode B, configured as docs/bench_bringup.md says for the tester (`link.system_id: 33`,
-`protocol.status_yaw_frame: earth`).
+`link.heartbeat_hz: 10`, `protocol.status_yaw_frame: earth`).
 
 What the real tester does, and so does this emulation: it is the *autopilot* (MAVSDK usage type
 autopilot, system id 33, component 1) on the gimbal's autopilot link, with MAVSDK's 1 Hz HEARTBEAT
@@ -172,7 +172,8 @@ class DeviceTester:
 
 def test_s52_mode_b_passes_the_gimbal_device_tester_stages(tmp_path):
     cfg = tmp_path / "device.yaml"
-    cfg.write_text(f"protocol:\n  mode: device\n  status_yaw_frame: earth\nlink:\n  system_id: {TESTER_SYSID}\n")
+    cfg.write_text(f"protocol:\n  mode: device\n  status_yaw_frame: earth\n"
+                   f"link:\n  system_id: {TESTER_SYSID}\n  heartbeat_hz: 10\n")
     peer = UdpPeer(TESTER_SYSID, 1)  # the tester is the autopilot (and its gimbal manager)
     env = dict(os.environ, PYTHONPATH=ROOT)
     log = open(tmp_path / "sim.log", "w")  # noqa: SIM115 - closed in finally
