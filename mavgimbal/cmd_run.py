@@ -20,7 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               description="Run the gimbal on hardware: ADIS16350 on SPI, the autopilot on a "
                               "MAVLink connection, the motors on an ODrive (USB/UART) or as servo outputs through the "
                               "autopilot (motors.backend).")
-    p.add_argument("--config", metavar="FILE", help="YAML config (see `mavgimbal config --default`)")
+    p.add_argument("--config", metavar="FILE", help="YAML config (see: mavgimbal config --default)")
     p.set_defaults(func=run)
 
 

@@ -4,7 +4,10 @@ It sends HEARTBEAT at 1 Hz (sysid 1, compid 1, MAV_TYPE_QUADROTOR), ATTITUDE and
 AUTOPILOT_STATE_FOR_GIMBAL_DEVICE at 50 Hz from the carrier's true motion, and GLOBAL_POSITION_INT at
 5 Hz (hovering `position` above home, for ROI pointing), on any byte transport
 (in-memory pipe in lockstep, UDP on loopback in real time). It answers SET_MESSAGE_INTERVAL for its
-two streams so the app's requests are honoured as a real autopilot would.
+two streams so the app's requests are honoured as a real autopilot would. Besides, it sends what a
+flight controller sends every link (`sitl.peers.traffic.AutopilotTraffic`, flavour ``generic``): boot
+STATUSTEXTs, PARAM_VALUE broadcasts, TIMESYNC, HOME_POSITION / GPS_GLOBAL_ORIGIN, SYS_STATUS, and the
+ground station's broadcasts it routes.
 
 Its boot clock (`time_boot_ms`/`time_boot_us`) may run at `clock_rate` times the world's (a SITL in
 lockstep falling behind or sped up, a crystal off by a few per cent); `reboot()` restarts it from zero.
@@ -20,6 +23,7 @@ from mavgimbal.mavlink_dialect import NAN, mavlink
 from mavgimbal.rotations import euler_to_quat
 from sitl.mav import mav_on
 from sitl.motion import CarrierTruth
+from sitl.peers.traffic import AutopilotTraffic, Forwarded, ForwardingEncoder
 
 
 class SimulatedAutopilot:
@@ -45,6 +49,10 @@ class SimulatedAutopilot:
         self.keep_received = False
         # the servo outputs (sitl.servo.AutopilotServoOutputs) when the gimbal's servos hang on this autopilot
         self.servo_outputs: Any = None
+        lat, lon, amsl, rel = self.position
+        self.traffic = AutopilotTraffic("generic", home=(lat, lon, amsl - rel))
+        self._forwarding = ForwardingEncoder()
+        self._started_s = boot_s
 
     def _poll(self, now_s: float) -> None:
         data = self.transport.read()
@@ -79,6 +87,11 @@ class SimulatedAutopilot:
         self._poll(now_s)
         if self.servo_outputs is not None:
             self.servo_outputs.advance(now_s)
+        for item in self.traffic.tick(now_s - self._started_s):
+            if isinstance(item, Forwarded):
+                self.transport.write(self._forwarding.frame(item))
+            else:
+                self.mav.send(item)
         since_boot_s = (now_s - self.boot_s) * self.clock_rate
         boot_ms = int(since_boot_s * 1000)
         if now_s >= self._next_heartbeat_s:
