@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mavgimbal import config
+from mavgimbal import config, motors
 from mavgimbal.schema import ConfigError
 
 
@@ -29,8 +29,9 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write(config.default_text())
         return 0
     try:
-        config.load(args.check)
+        cfg = config.load(args.check)
     except ConfigError as exc:
         return report_config_error(exc)
     print(f"{args.check}: ok")
+    print(motors.budget_text(cfg["motors"]))  # what the motor line will carry, checked against its capacity
     return 0

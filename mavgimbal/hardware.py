@@ -1,7 +1,8 @@
 """The hardware entry: the same `GimbalApp` as in simulation, with the real edges plugged in.
 
 ADIS16350 on spidev, the autopilot (and an optional ground station) on pymavlink connection strings,
-servo outputs through the autopilot, wall-clock time. The loop runs once per IMU sample period; the
+the configured motor backend (an ODrive on its serial line, or servo outputs through the
+autopilot), wall-clock time. The loop runs once per IMU sample period; the
 driver's ND flag tells fresh samples from repeats, so a read that comes early is reported as
 "no new data" and the next cycle takes the sample.
 """
@@ -18,7 +19,7 @@ from mavgimbal.app import GimbalApp, build_app
 from mavgimbal.clock import Clock, MonotonicClock
 from mavgimbal.imu_adis import AdisError, SpiBus
 from mavgimbal.link import LinkError, open_link_transports
-from mavgimbal.motors import MotorCommand, MotorState
+from mavgimbal.motors import MOTOR_TRANSPORT, MotorLineMissing, open_motor_transport
 from mavgimbal.types import ImuFault, ImuFaultKind
 
 log = logging.getLogger("mavgimbal.hardware")
@@ -42,6 +43,14 @@ def open_hardware_app(cfg: dict[str, Any], clock: Clock, bus: SpiBus | None = No
         transports = open_link_transports(cfg["link"])
     except LinkError as exc:
         raise HardwareMissing(str(exc)) from None
+    try:
+        motor_line = open_motor_transport(cfg["motors"])
+    except MotorLineMissing as exc:
+        for t in transports.values():
+            t.close()
+        raise HardwareMissing(str(exc)) from None
+    if motor_line is not None:
+        transports[MOTOR_TRANSPORT] = motor_line
     try:
         return build_app(cfg, clock, spi_bus=bus, transports=transports)
     except (AdisError, LinkError) as exc:
@@ -97,7 +106,7 @@ def run_hardware(cfg: dict[str, Any]) -> int:
         run_loop(app, clock, period_s, lambda: stop, before_cycle=watchdog.tick if watchdog.enabled else None)
     finally:
         notifier.stopping()
-        app.motors.command(MotorCommand(MotorState.HOLD))
+        app.motors.close()  # ODrive: axes to IDLE (also after SIGTERM/SIGINT, which end the loop)
         app.close()
         notifier.close()
     return 0

@@ -4,7 +4,10 @@ It sends HEARTBEAT at 1 Hz (sysid 1, compid 1, MAV_TYPE_QUADROTOR), ATTITUDE and
 AUTOPILOT_STATE_FOR_GIMBAL_DEVICE at 50 Hz from the carrier's true motion, and GLOBAL_POSITION_INT at
 5 Hz (hovering `position` above home, for ROI pointing), on any byte transport
 (in-memory pipe in lockstep, UDP on loopback in real time). It answers SET_MESSAGE_INTERVAL for its
-two streams so the app's requests are honoured as a real autopilot would.
+two streams so the app's requests are honoured as a real autopilot would. Besides, it sends what a
+flight controller sends every link (`sitl.peers.traffic.AutopilotTraffic`, flavour ``generic``): boot
+STATUSTEXTs, PARAM_VALUE broadcasts, TIMESYNC, HOME_POSITION / GPS_GLOBAL_ORIGIN, SYS_STATUS, and the
+ground station's broadcasts it routes.
 
 Its boot clock (`time_boot_ms`/`time_boot_us`) may run at `clock_rate` times the world's (a SITL in
 lockstep falling behind or sped up, a crystal off by a few per cent); `reboot()` restarts it from zero.
@@ -20,6 +23,7 @@ from mavgimbal.mavlink_dialect import NAN, mavlink
 from mavgimbal.rotations import euler_to_quat
 from sitl.mav import mav_on
 from sitl.motion import CarrierTruth
+from sitl.peers.traffic import AutopilotTraffic, Forwarded, ForwardingEncoder
 
 
 class SimulatedAutopilot:
@@ -43,6 +47,12 @@ class SimulatedAutopilot:
         self._next_s[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = boot_s
         self.received: list[Any] = []
         self.keep_received = False
+        # the servo outputs (sitl.servo.AutopilotServoOutputs) when the gimbal's servos hang on this autopilot
+        self.servo_outputs: Any = None
+        lat, lon, amsl, rel = self.position
+        self.traffic = AutopilotTraffic("generic", home=(lat, lon, amsl - rel))
+        self._forwarding = ForwardingEncoder()
+        self._started_s = boot_s
 
     def _poll(self, now_s: float) -> None:
         data = self.transport.read()
@@ -62,6 +72,12 @@ class SimulatedAutopilot:
                 else:
                     result = mavlink.MAV_RESULT_DENIED
                 self.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+            elif msg.get_type() == "COMMAND_LONG" and self.servo_outputs is not None \
+                    and msg.target_system in (0, self.mav.srcSystem):
+                result = self.servo_outputs.handle(msg)  # DO_SET_SERVO / DO_SET_ACTUATOR (sitl.servo)
+                if result is not None:
+                    self.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                              msg.get_srcComponent())
 
     def reboot(self, now_s: float) -> None:
         """Its boot clock starts again from zero (the streams keep their rates)."""
@@ -69,6 +85,13 @@ class SimulatedAutopilot:
 
     def step(self, now_s: float, truth: CarrierTruth) -> None:
         self._poll(now_s)
+        if self.servo_outputs is not None:
+            self.servo_outputs.advance(now_s)
+        for item in self.traffic.tick(now_s - self._started_s):
+            if isinstance(item, Forwarded):
+                self.transport.write(self._forwarding.frame(item))
+            else:
+                self.mav.send(item)
         since_boot_s = (now_s - self.boot_s) * self.clock_rate
         boot_ms = int(since_boot_s * 1000)
         if now_s >= self._next_heartbeat_s:

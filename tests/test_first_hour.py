@@ -59,7 +59,9 @@ def test_a_good_file_with_existing_paths_checks_ok(tmp_path: Path) -> None:
     f = tmp_path / "good.yaml"
     f.write_text(f"link:\n  tlog_dir: {tmp_path}\n  signing:\n    enabled: true\n    key_file: {key}\n")
     result = run_cli("config", "--check", str(f))
-    assert result.returncode == 0 and result.stdout.strip() == f"{f}: ok", result.stderr
+    lines = result.stdout.splitlines()
+    assert result.returncode == 0 and lines[0] == f"{f}: ok", result.stderr
+    assert lines[1].startswith("motors: ODrive USB CDC: 409.6 Hz")  # the motor line's byte budget
 
 
 @pytest.mark.parametrize("args, message", [
