@@ -7,8 +7,8 @@ from typing import Any
 
 import yaml
 
-from mavgimbal import estimation, gimbal_protocol, imu_adis, link, params, service, servo_output, stabilizer
-from mavgimbal.schema import ConfigError, Key, Section, Validator, defaults, render_default, validate
+from mavgimbal import estimation, gimbal_protocol, imu_adis, link, motors, params, service, stabilizer
+from mavgimbal.schema import ConfigError, Section, Validator, defaults, render_default, validate
 
 SCHEMA: Section = {
     "link": link.CONFIG,
@@ -16,12 +16,7 @@ SCHEMA: Section = {
     "stabilizer": stabilizer.CONFIG,
     "estimator": estimation.CONFIG,
     "protocol": gimbal_protocol.CONFIG,
-    "motors": {
-        "backend": Key("ardupilot-servo", "where joint commands go on hardware: servo outputs through the "
-                       "autopilot (MAV_CMD_DO_SET_SERVO for ArduPilot, MAV_CMD_DO_SET_ACTUATOR for PX4)", str,
-                       choices=("ardupilot-servo", "px4-actuator")),
-        "servo": servo_output.CONFIG,
-    },
+    "motors": motors.CONFIG,
     "params": params.CONFIG,
     "service": service.CONFIG,
 }
@@ -33,7 +28,7 @@ VALIDATORS: dict[str, Validator] = {
     "link": link.validate,
     "imu": imu_adis.validate,
     "stabilizer": stabilizer.validate,
-    "motors.servo": servo_output.validate,
+    "motors": motors.validate,  # the motor line's byte budget; servo calibration and ranges vs advertised limits
     "service": service.validate,
 }
 
@@ -91,5 +86,6 @@ def load(path: str | Path | None) -> dict[str, Any]:
     moved = moved_keys(data)
     if moved:
         raise ConfigError(moved)
-    # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's
-    return validate(SCHEMA, params.merge_stored(data, p), validators=VALIDATORS)
+    # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's; the control
+    # gains the motor backend is stable with stand in for any the file leaves out
+    return validate(SCHEMA, motors.with_backend_gains(params.merge_stored(data, p)), validators=VALIDATORS)

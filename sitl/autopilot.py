@@ -47,6 +47,8 @@ class SimulatedAutopilot:
         self._next_s[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = boot_s
         self.received: list[Any] = []
         self.keep_received = False
+        # the servo outputs (sitl.servo.AutopilotServoOutputs) when the gimbal's servos hang on this autopilot
+        self.servo_outputs: Any = None
         lat, lon, amsl, rel = self.position
         self.traffic = AutopilotTraffic("generic", home=(lat, lon, amsl - rel))
         self._forwarding = ForwardingEncoder()
@@ -70,6 +72,12 @@ class SimulatedAutopilot:
                 else:
                     result = mavlink.MAV_RESULT_DENIED
                 self.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+            elif msg.get_type() == "COMMAND_LONG" and self.servo_outputs is not None \
+                    and msg.target_system in (0, self.mav.srcSystem):
+                result = self.servo_outputs.handle(msg)  # DO_SET_SERVO / DO_SET_ACTUATOR (sitl.servo)
+                if result is not None:
+                    self.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                              msg.get_srcComponent())
 
     def reboot(self, now_s: float) -> None:
         """Its boot clock starts again from zero (the streams keep their rates)."""
@@ -77,6 +85,8 @@ class SimulatedAutopilot:
 
     def step(self, now_s: float, truth: CarrierTruth) -> None:
         self._poll(now_s)
+        if self.servo_outputs is not None:
+            self.servo_outputs.advance(now_s)
         for item in self.traffic.tick(now_s - self._started_s):
             if isinstance(item, Forwarded):
                 self.transport.write(self._forwarding.frame(item))

@@ -30,6 +30,7 @@ from mavgimbal.app import build_app
 from mavgimbal.clock import MonotonicClock, SimClock
 from mavgimbal.gimbal_protocol import ProtocolMode
 from mavgimbal.link import LinkError, Transport, memory_pipe, open_transport
+from mavgimbal.motors import MOTOR_TRANSPORT, ODRIVE
 from mavgimbal.rotations import wrap_pi
 from mavgimbal.types import GimbalSetpoint, SetpointMode, YawFrame
 from sitl.adis16350 import SimulatedAdis16350
@@ -37,8 +38,10 @@ from sitl.autopilot import SimulatedAutopilot
 from sitl.autopilot_motion import AutopilotMotion
 from sitl.ground_station import SimulatedGroundStation
 from sitl.motion import CarrierMotion
+from sitl.odrive import odrive_on_pipe
 from sitl.plant import GimbalPlant, PlantParams, SimulatedMotors
 from sitl.scenarios import DEFAULT_SCENARIO, SCENARIOS, sway_motion
+from sitl.servo import servo_rig
 
 SAMPLE_PERIOD_S = 1.0 / 819.2
 _ONE_PERIOD_S = SAMPLE_PERIOD_S * (1.0 + 1e-6)  # a step no longer than this is integrated in one go
@@ -77,6 +80,12 @@ class SimOptions:
     settle_s: float | None = None  # LOS statistics start after start-up: 2 s, or a quarter of a short run
     autopilot: str | None = None  # a real autopilot's connection string: no simulated autopilot, real time
     protocol_mode: str | None = None  # a ProtocolMode value ("standalone", "device"): overrides protocol.mode
+    # "wire": the configured motors.backend over its simulated line (the ODrive twin on its ASCII
+    # protocol, or the servos behind the simulated autopilot); "ideal": sitl.plant.SimulatedMotors, the
+    # ideal driver without a line; None: "wire" in lockstep, "ideal" in real time (a busy host stalls the
+    # simulated world and the app together, which the wire's latency turns into errors a real drive,
+    # running on its own, would not see)
+    motors: str | None = None
     autopilot_wait_s: float = 10.0  # behind a real autopilot: stop when nothing was heard from it this long
     plant: PlantParams | None = None  # the simulated gimbal's mechanics (None: sitl.plant's defaults)
 
@@ -208,8 +217,22 @@ class Simulation:
         self.protocol_mode = ProtocolMode(cfg["protocol"]["mode"])
         # the product's own assembly: the simulated part's SPI bus, the simulated transports and the
         # plant's motor drivers in place of spidev, serial/UDP connections and the configured backend
-        self.app = build_app(cfg, clock, spi_bus=self.sensor.bus, transports=transports,
-                             motors=SimulatedMotors(self.plant))
+        self.motor_twin = None
+        self.servo_outputs = None
+        motors: SimulatedMotors | None = None
+        wire = options.motors == "wire" or (options.motors is None and not options.realtime)
+        if not wire or (cfg["motors"]["backend"] != ODRIVE and self.autopilot is None):
+            motors = SimulatedMotors(self.plant)  # (behind a real autopilot its servo outputs are not ours)
+        elif cfg["motors"]["backend"] != ODRIVE:
+            # the servo backend's commands go to the simulated autopilot, whose outputs move two servos
+            self.servo_outputs = servo_rig(cfg["motors"], self.plant)
+            self.autopilot.servo_outputs = self.servo_outputs
+        else:
+            # the simulated ODrive on the other end of the line the backend speaks ASCII on
+            self.motor_twin, transports[MOTOR_TRANSPORT] = odrive_on_pipe(seed=options.seed, clock=clock)
+            od = cfg["motors"]["odrive"]
+            self.motor_twin.attach(self.plant, od["pitch"]["axis"], od["yaw"]["axis"])
+        self.app = build_app(cfg, clock, spi_bus=self.sensor.bus, transports=transports, motors=motors)
         self._closers.insert(0, self.app.close)
         self.stabilizer = self.app.stabilizer
 
@@ -295,6 +318,8 @@ class Simulation:
         else:
             self._follow_protocol_target(now_s)
         self.app.step()
+        if self.motor_twin is not None:
+            self.motor_twin.service()  # the board's watchdogs (it answered the app's writes as they came)
         r = plant_truth.r_earth_camera
         sp = -r[2][0]
         cam_pitch = math.asin(1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp))
@@ -423,6 +448,7 @@ class Simulation:
                       "joint_pitch_deg": deg(joints[0]), "joint_yaw_deg": deg(joints[1]),
                       "los_error_pitch_deg": self.last_error_deg[0], "los_error_heading_deg": self.last_error_deg[1]},
             "cycles": self.app.cycles,
+            "motors": self.app.motors.describe(),
             "imu_faults": dict(self.app.imu_faults),
             "imu_retries": self.app.imu_retries,
             "links": {name: link.stats() for name, link in self.app.links.items()},

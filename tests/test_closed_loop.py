@@ -134,12 +134,14 @@ def test_bad_sim_options(args: list[str], message: str) -> None:
 
 def test_run_without_hardware_names_what_is_missing(tmp_path) -> None:
     cfg = tmp_path / "c.yaml"
-    cfg.write_text(f"imu:\n  spi_device: {tmp_path}/spidev9.9\n")
+    cfg.write_text(f"imu:\n  spi_device: {tmp_path}/spidev9.9\nmotors:\n  odrive:\n    port: {tmp_path}/ttyACM9\n")
     result = run_cli("run", "--config", str(cfg))
     assert result.returncode == 1
     lines = result.stderr.strip().splitlines()
     assert lines == [f"error: SPI device {tmp_path}/spidev9.9 not found (imu.spi_device); is SPI enabled and "
-                     "the ADIS16350 wired?"]
+                     "the ADIS16350 wired?",
+                     f"error: no ODrive on {tmp_path}/ttyACM9: device not found (motors.odrive.port); is it "
+                     "plugged in (USB) or the UART enabled?"]
 
 
 def test_version() -> None:

@@ -23,6 +23,7 @@ def test_hardware_app_drives_servos_through_the_autopilot() -> None:
     port = free_udp_port()
     cfg = config.default_config()
     cfg["link"]["autopilot"] = f"udpin:127.0.0.1:{port}"
+    cfg["motors"]["backend"] = "ardupilot-servo"
     clock = MonotonicClock()
     sensor = SimulatedAdis16350(clock, seed=2)
     sensor.set_truth((0.0, 0.0, 0.0), (0.0, 0.0, -9.80665))

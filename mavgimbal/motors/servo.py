@@ -40,8 +40,9 @@ from typing import TYPE_CHECKING, Any
 
 from mavgimbal.clock import Clock
 from mavgimbal.mavlink_dialect import mavlink
-from mavgimbal.motors import MotorCommand, MotorState
+from mavgimbal.motors.base import MotorCommand, MotorState
 from mavgimbal.schema import ConfigError, Key, Section
+from mavgimbal.types import GimbalDeviceError
 
 if TYPE_CHECKING:
     from mavgimbal.vehicle import Identity
@@ -74,7 +75,9 @@ CONFIG: Section = {
                      max=60.0),
     "neutral_rate_dps": Key(60.0, "speed of the slew to neutral", float, min=1.0, max=1000.0),
     "pitch": _axis_config(9, -90.0, 30.0),
-    "yaw": _axis_config(10, -90.0, 90.0),
+    # the default yaw travel covers the default ±160° yaw limits (a multi-turn, sail-winch class servo);
+    # a 180° servo takes ±90 here and stabilizer.yaw_min_deg / yaw_max_deg ±90
+    "yaw": _axis_config(10, -160.0, 160.0),
 }
 
 
@@ -122,7 +125,7 @@ class ServoParams:
     refresh_s: float = 0.0
     neutral_rate_rad_s: float = math.radians(60.0)
     pitch: ServoAxis = ServoAxis()
-    yaw: ServoAxis = ServoAxis(10, 1000, 2000, math.radians(-90.0), math.radians(90.0))
+    yaw: ServoAxis = ServoAxis(10, 1000, 2000, math.radians(-160.0), math.radians(160.0))
 
     @classmethod
     def from_config(cls, cfg: dict[str, Any], autopilot: str = ARDUPILOT, path: str = "motors.servo") -> ServoParams:
@@ -154,19 +157,6 @@ class ServoParams:
             raise ConfigError(problems)
         return cls(autopilot, cfg["target_component"], cfg["actuator_set"], float(cfg["send_rate_hz"]),
                    float(cfg["refresh_s"]), math.radians(cfg["neutral_rate_dps"]), axes["pitch"], axes["yaw"])
-
-
-def validate(section_cfg: dict[str, Any], full_cfg: dict[str, Any]) -> list[str]:
-    """Cross-field rules of ``motors.servo`` (config.load runs them) when a servo backend is chosen:
-    the checks of `ServoParams.from_config`, so a file is refused at load, not when the hardware starts."""
-    backend = full_cfg["motors"]["backend"]
-    if backend not in (ARDUPILOT, PX4):
-        return []
-    try:
-        ServoParams.from_config(section_cfg, backend)
-    except ConfigError as exc:
-        return list(exc.problems)
-    return []
 
 
 def set_servo_message(target_system: int, target_component: int, channel: int, pwm_us: int) -> Any:
@@ -216,6 +206,10 @@ class ServoOutput:
     def target_system(self) -> int:
         return self.identity.effective_system_id if self.identity is not None else self._target_system
 
+    @target_system.setter
+    def target_system(self, system_id: int) -> None:
+        self._target_system = system_id
+
     # ------------------------------------------------------------ MotorOutput
 
     def command(self, cmd: MotorCommand) -> None:
@@ -239,6 +233,18 @@ class ServoOutput:
 
     def joint_rates_rad_s(self) -> tuple[float, float] | None:
         return (self.pitch_rate_rad_s, self.yaw_rate_rad_s)
+
+    def driving(self) -> bool:
+        return True  # nothing to know: the autopilot does not confirm the outputs
+
+    def failure_flags(self) -> GimbalDeviceError:
+        return GimbalDeviceError.NONE  # the autopilot reports no servo faults over MAVLink
+
+    def close(self) -> None:
+        """Nothing to release: the outputs keep their last pulse width (the servos hold)."""
+
+    def describe(self) -> dict[str, object]:
+        return {"backend": self.p.autopilot, "command_rate_hz": self.p.send_rate_hz}
 
     # ------------------------------------------------------------ internals
 
