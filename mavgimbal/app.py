@@ -22,7 +22,7 @@ from mavgimbal.clock import Clock
 from mavgimbal.gimbal_protocol import GimbalProtocol, Outgoing
 from mavgimbal.imu_adis import SpiBus, fault_failure_flags, open_imu
 from mavgimbal.link import TlogWriter, Transport, make_links
-from mavgimbal.motors import MotorCommand, MotorOutput, MotorState, hardware_motor_output
+from mavgimbal.motors import MOTOR_TRANSPORT, MotorCommand, MotorOutput, MotorState, make_motor_output
 from mavgimbal.params import make_parameter_service
 from mavgimbal.stabilizer import Stabilizer, StabilizerParams
 from mavgimbal.types import (
@@ -43,6 +43,9 @@ log = logging.getLogger("mavgimbal.app")
 NO_DATA_FAILURE_S = 0.02
 # After this long without a fresh sample the motors hold instead of repeating a stale command.
 HOLD_AFTER_S = 0.1
+# An IMU failed this long cannot be waited out: the motors go OFF (no torque; an ODrive's axes IDLE),
+# so a camera held against the carrier's motion without any sense of its attitude does not fight it.
+OFF_AFTER_S = 1.0
 # GimbalState is rebuilt at most this often: the status streams run at <= 50 Hz.
 STATE_PERIOD_S = 0.01
 # The links are serviced on every n-th cycle (410 Hz at 819.2 Hz): MAVLink's fastest traffic is 50 Hz,
@@ -102,6 +105,8 @@ class StabilizerPort(Protocol):
     def state(self, now_s: float, setpoint: GimbalSetpoint, carrier: CarrierState | None,
               joints_rad: tuple[float, float] | None, failure: GimbalDeviceError) -> GimbalState: ...
 
+    def hold_loops(self) -> None: ...
+
 
 class ParameterPort(Protocol):
     """The MAVLink parameter service (`params.ParameterService`): sees each message before the protocol."""
@@ -120,8 +125,9 @@ def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transpor
 
     `spi_bus` is the ADIS16350's bus (spidev on hardware, the simulated part's bus in simulation);
     `transports` are the byte transports by link name (``autopilot`` first, then e.g. ``gcs``), each
-    made a `Link` with the ``link`` section's settings and one shared `Identity`; `motors=None` builds
-    the backend the ``motors`` section names, a ready `MotorOutput` is used as it is (the simulated
+    made a `Link` with the ``link`` section's settings and one shared `Identity`, and ``motors``, the
+    motor driver's serial line (an ODrive); `motors=None` builds the backend the ``motors`` section
+    names (`motors.make_motor_output`), a ready `MotorOutput` is used as it is (the simulated
     plant's ideal drivers). Raises `imu_adis.AdisError` when the IMU is unusable and
     `link.LinkError` when the signing key or the .tlog cannot be used.
     """
@@ -129,15 +135,15 @@ def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transpor
     imu, info = open_imu(spi_bus, clock, cfg["imu"])
     log.info("ADIS16350 ready: %s", info)
     identity = Identity(int(link_cfg["system_id"]), int(link_cfg["component_id"]))
-    links = make_links(link_cfg, clock, dict(transports), identity)
+    # every transport is a MAVLink link but the motor driver's own line
+    links = make_links(link_cfg, clock, {k: t for k, t in transports.items() if k != MOTOR_TRANSPORT}, identity)
     vehicle = Vehicle(link_cfg, identity, "autopilot")
     protocol = GimbalProtocol.from_config(cfg["protocol"], stabilizer_cfg=cfg["stabilizer"], identity=identity)
     stabilizer = Stabilizer(StabilizerParams(**cfg["stabilizer"]), cfg["estimator"])
     if motors is None:
         autopilot = links.get("autopilot")
-        if autopilot is None:
-            raise ValueError("the motor backend drives the autopilot's outputs: an 'autopilot' transport is needed")
-        motors = hardware_motor_output(cfg["motors"], clock, autopilot.send, identity=identity)
+        motors = make_motor_output(cfg["motors"], clock, transport=transports.get(MOTOR_TRANSPORT),
+                                   autopilot_send=None if autopilot is None else autopilot.send, identity=identity)
     params = make_parameter_service(cfg, protocol=protocol, stabilizer=stabilizer, vehicle=vehicle,
                                     own_component=int(link_cfg["component_id"]))
     return GimbalApp(clock, imu, LinkService(links, vehicle, protocol, params), stabilizer, motors)
@@ -147,11 +153,13 @@ def build_app(cfg: Mapping[str, Any], clock: Clock, *, spi_bus: SpiBus, transpor
 
 
 def route(links: Mapping[str, MavLink], outgoing: list[Outgoing]) -> None:
-    """Send each message on its link (a reply), or on every link (``link_name=None``)."""
+    """Send each message on its link (a reply), or on every link (``link_name=None``) but those in
+    ``exclude`` (links that asked for their own rate of that stream)."""
     for out in outgoing:
         if out.link_name is None:
-            for link in links.values():
-                link.send(out.msg)
+            for name, link in links.items():
+                if name not in out.exclude:
+                    link.send(out.msg)
         elif out.link_name in links:
             links[out.link_name].send(out.msg)
 
@@ -171,10 +179,14 @@ class LinkService:
         self.protocol = protocol
         self.params = params  # the MAVLink parameter service (mavgimbal.params), sees messages first
         self.handler_errors: collections.Counter[str] = collections.Counter()  # by message type
+        self._published: VehicleState | None = None  # the value last handed to the protocol
 
     def service(self, now_s: float) -> None:
         protocol, vehicle, links, params = self.protocol, self.vehicle, self.links, self.params
-        protocol.set_vehicle(vehicle.state(now_s))
+        state = vehicle.state(now_s)
+        if state is not self._published:  # one value per change (`Vehicle.state`): hand on each once
+            self._published = state
+            protocol.set_vehicle(state)
         for name, link in links.items():
             for msg in link.poll():
                 try:
@@ -233,6 +245,7 @@ class GimbalApp:
         self._last_fault: ImuFault | None = None
         self._state: GimbalState | None = None
         self._next_state_s = 0.0
+        self._last_command = MotorCommand(MotorState.OFF)
 
     @property
     def handler_errors(self) -> collections.Counter[str]:
@@ -246,33 +259,44 @@ class GimbalApp:
         return self.vehicle.state(self.clock.now_s()).attitude
 
     def step(self) -> ImuSample | ImuFault:
-        now = self.clock.now_s()
+        clock, protocol = self.clock, self.protocol
+        now = clock.now_s()
         self.cycles += 1
         if self.cycles % LINK_SERVICE_DIVISOR == 1:
             self.mavlink.service(now)
         result = self.imu.read_sample()
-        read_done_s = self.clock.now_s()
+        read_done_s = clock.now_s()
         carrier = self.vehicle.state(read_done_s).attitude
         joints = self.motors.joint_angles_rad()
-        setpoint = self.protocol.setpoint
+        setpoint = protocol.setpoint
         if isinstance(result, ImuSample):
             # silence is measured from the end of the last good read to the start of an empty one: not
             # from the cycle's start (servicing the links may take a while on a busy machine), nor from
             # the read's own timestamp, taken before a transfer that may be delayed
             self._last_sample_s = read_done_s
-            if self.imu_failure and self._last_fault is not None:
-                log.info("IMU recovered after %s", self._last_fault.kind.value)
-            self.imu_failure = GimbalDeviceError.NONE
+            if self.imu_failure:
+                if self._last_fault is not None:
+                    log.info("IMU recovered after %s", self._last_fault.kind.value)
+                self.imu_failure = GimbalDeviceError.NONE
             self._last_fault = None
-            self.motors.command(self.stabilizer.update(result, setpoint, carrier, joints))
+            self._last_command = self.stabilizer.update(result, setpoint, carrier, joints)
+            self.motors.command(self._last_command)
+            if not self.motors.driving():
+                self.stabilizer.hold_loops()
         else:
             self._on_fault(result, now)
         if now >= self._next_state_s or self._state is None:
             self._next_state_s = now + STATE_PERIOD_S
-            self._state = self.stabilizer.state(now, setpoint, carrier, joints, self.imu_failure)
-        route(self.links, self.protocol.tick(now, self._state))
-        if self.params is not None:
-            route(self.links, self.params.tick(now))
+            self._state = self.stabilizer.state(now, setpoint, carrier, joints,
+                                                self.imu_failure | self.motors.failure_flags())
+        out = protocol.tick(now, self._state)
+        if out:
+            route(self.links, out)
+        params = self.params
+        if params is not None:
+            out = params.tick(now)
+            if out:
+                route(self.links, out)
         return result
 
     def _on_fault(self, fault: ImuFault, now_s: float) -> None:
@@ -285,8 +309,14 @@ class GimbalApp:
                 log.warning("IMU fault: %s %s", fault.kind.value, fault.detail)
             self.imu_failure = fault_failure_flags(fault)
             self._last_fault = fault
-        if silent_s > HOLD_AFTER_S:
+        if silent_s > OFF_AFTER_S and self.imu_failure:
+            self.motors.command(MotorCommand(MotorState.OFF))
+        elif silent_s > HOLD_AFTER_S:
             self.motors.command(MotorCommand(MotorState.HOLD))
+        else:
+            # what the motors are doing anyway; the call lets a backend service its line (an ODrive's
+            # watchdog is fed by the commands)
+            self.motors.command(self._last_command)
 
     def state(self) -> GimbalState | None:
         return self._state

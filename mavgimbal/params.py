@@ -103,7 +103,6 @@ PARAMETER_KEYS: tuple[tuple[str, str, str], ...] = (
     ("GMB_STAT_RATE", "protocol", "status_rate_hz"),
     ("GMB_MGR_RATE", "protocol", "manager_status_rate_hz"),
     ("GMB_STAT_FRAME", "protocol", "status_yaw_frame"),
-    ("GMB_STREAM_TMO", "protocol", "stream_timeout_s"),
     # the estimators' main gains (the one the stabilizer runs takes them at once, keeping its state)
     ("GMB_MAH_KP", "estimator.mahony", "kp_per_s"),
     ("GMB_MAH_KI", "estimator.mahony", "ki_per_s2"),

@@ -42,6 +42,8 @@ protocol:
 stabilizer:
   angle_gain_per_s: 8.0
   pitch_min_deg: -100.0
+motors:
+  backend: ardupilot-servo  # the hardware side has no ODrive line here
 """
 
 
