@@ -10,7 +10,6 @@ import pytest
 
 from mavgimbal.estimation import (
     CONFIG,
-    DEFAULT,
     ESTIMATORS,
     KalmanEstimator,
     MahonyEstimator,
@@ -186,11 +185,11 @@ def test_gate_accepts_during_pure_rotation():
 
 
 def test_recovery_after_a_pulse(batches):
-    # Table B #10 for the estimator that faces the carrier's pulses, the stabilizer's default (tilt,
-    # tuned for hand-held motion, averages such pulses and takes longer on some seeds)
+    # Table B #10 for the estimator made for the carrier's pulses, gimbal (tilt, tuned for hand-held
+    # motion, averages such pulses and takes longer on some seeds)
     b = batches["experiment3"]
     motion = experiment("experiment3", pulse_seed=SEED)
-    est = make_estimator(DEFAULT)
+    est = make_estimator("gimbal")
     r = run_batch(est, b.gyr_rad_s, b.acc_m_s2, b.dt_s)
     # a pair followed by at least 3 quiet seconds
     pulses = motion.pulses

@@ -1,4 +1,4 @@
-"""The stabilizer's default: the ``tilt`` filter with the parameters of a stabilized camera's IMU.
+"""For the closed loop: the ``tilt`` filter with the parameters of a stabilized camera's IMU.
 
 Same filter as :mod:`.tilt` (strapdown frame, inertial-frame gravity low-pass, gate, rest and motion
 bias), different defaults, because the motion it sees is different: on the gimbal the stabilizer
