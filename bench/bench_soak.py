@@ -11,7 +11,7 @@ Prints, with the targets:
 * COMMAND_ACK latency p50 / p99 (ms; target p99 <= 10) and the number of unanswered commands;
 * the sim's own summary (loop period, link counters) at the end.
 
-Usage: python bench/bench_soak.py [--duration 3600] [--seed 1] [--json]
+Usage: python bench/bench_soak.py [--duration 3600] [--seed 1] [--config FILE] [--json]
 (needs Linux's /proc for RSS)
 """
 
@@ -131,6 +131,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=3600.0, help="seconds of soak (default 3600)")
     ap.add_argument("--seed", type=int, default=1, help="seed of the command sequence and the sim")
+    ap.add_argument("--config", metavar="FILE", help="the sim's config (e.g. a service section with "
+                    "realtime_priority and cpu_affinity)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if not (math.isfinite(args.duration) and 10.0 <= args.duration <= 7 * 86400):
@@ -145,7 +147,8 @@ def main() -> int:
     sim_duration = args.duration + 30.0  # outlives the soak; stopped with SIGTERM, which prints its summary
     proc = subprocess.Popen([sys.executable, "-m", "mavgimbal", "-q", "sim", "--realtime", "--json",
                              "--duration", str(sim_duration), "--seed", str(args.seed),
-                             "--gcs", f"udpout:127.0.0.1:{gs.port}"],
+                             "--gcs", f"udpout:127.0.0.1:{gs.port}",
+                             *(["--config", args.config] if args.config else [])],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rss: list[tuple[float, int]] = []
     minutes: dict[int, int] = {}
