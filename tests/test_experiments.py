@@ -241,7 +241,7 @@ def test_closed_loop_gimbal_estimator_holds_the_line_of_sight_through_accelerati
     for est in (DEFAULT, "gyro"):
         cfg = default_config()
         cfg["stabilizer"]["estimator"] = est
-        s = Simulation(SimOptions(scenario="experiment3", duration_s=30.0, seed=seed, config=cfg)).run()
+        s = Simulation(SimOptions(scenario="experiment3", duration_s=60.0, seed=seed, config=cfg)).run()
         rms[est] = s["los_error_deg"]["pitch"]["rms"]
     assert rms[DEFAULT] < 0.6
     assert rms[DEFAULT] < rms["gyro"]
