@@ -90,15 +90,34 @@ class SimOptions:
     plant: PlantParams | None = None  # the simulated gimbal's mechanics (None: sitl.plant's defaults)
 
 
-class _Stats:
-    """Running RMS and maximum of |x|, and the standard deviation about the running mean (Welford)."""
+class _RmsMax:
+    """Running RMS and maximum of |x| (the line-of-sight errors: two updates every control cycle)."""
 
-    __slots__ = ("n", "sum_sq", "max_abs", "mean", "m2")
+    __slots__ = ("n", "sum_sq", "max_abs")
 
     def __init__(self) -> None:
         self.n = 0
         self.sum_sq = 0.0
         self.max_abs = 0.0
+
+    def add(self, x: float) -> None:
+        self.n += 1
+        self.sum_sq += x * x
+        ax = abs(x)
+        if ax > self.max_abs:
+            self.max_abs = ax
+
+    def rms(self) -> float:
+        return math.sqrt(self.sum_sq / self.n) if self.n else 0.0
+
+
+class _Stats(_RmsMax):
+    """Running RMS and maximum of |x|, and the standard deviation about the running mean (Welford)."""
+
+    __slots__ = ("mean", "m2")
+
+    def __init__(self) -> None:
+        super().__init__()
         self.mean = 0.0
         self.m2 = 0.0
 
@@ -111,9 +130,6 @@ class _Stats:
         delta = x - self.mean
         self.mean += delta / self.n
         self.m2 += delta * (x - self.mean)
-
-    def rms(self) -> float:
-        return math.sqrt(self.sum_sq / self.n) if self.n else 0.0
 
     def std(self) -> float:
         """RMS about the mean: motion, without a constant offset such as a static tilt."""
@@ -236,8 +252,8 @@ class Simulation:
         self._closers.insert(0, self.app.close)
         self.stabilizer = self.app.stabilizer
 
-        self.los_pitch = _Stats()
-        self.los_heading = _Stats()
+        self.los_pitch = _RmsMax()
+        self.los_heading = _RmsMax()
         self._carrier_roll, self._carrier_pitch, self._carrier_yaw = _Stats(), _Stats(), _Stats()
         self.carrier_stats = {"roll": self._carrier_roll, "pitch": self._carrier_pitch, "yaw": self._carrier_yaw}
         # sway profiles are sines about the start attitude, so that is the mean the RMS is taken about
@@ -265,7 +281,7 @@ class Simulation:
 
     def _restart_statistics(self, now_s: float) -> None:
         self._settle_s = now_s + (self.options.settle_s or 0.0)
-        self.los_pitch, self.los_heading = _Stats(), _Stats()
+        self.los_pitch, self.los_heading = _RmsMax(), _RmsMax()
         self._carrier_roll, self._carrier_pitch, self._carrier_yaw = _Stats(), _Stats(), _Stats()
         self.carrier_stats = {"roll": self._carrier_roll, "pitch": self._carrier_pitch, "yaw": self._carrier_yaw}
 
