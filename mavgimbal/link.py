@@ -11,7 +11,12 @@ about the gimbal protocol or the vehicle (`vehicle.Vehicle` decodes what the aut
   HEARTBEAT); until it is known nothing is sent, for at most ``sysid_wait_s``, after which sysid 1 is
   used (and replaced as soon as the autopilot shows up);
 * HEARTBEAT at ``heartbeat_hz`` from `tick()` — the same loop that dispatches, so it stops when the
-  loop stops and never starts before the first `poll()`;
+  loop stops and never starts before the first `poll()`. A ground station discovers components by
+  their HEARTBEAT (MAVSDK requests GIMBAL_MANAGER_INFORMATION only when it has one), so we do not make
+  it wait a whole period: the first one goes on the first tick; while the link has heard nobody (a
+  ground station listening on UDP sends nothing until it has seen us) they go at
+  ``discovery_heartbeat_hz``; and one more goes at once when a HEARTBEAT arrives from a (sysid,
+  compid) not heard within ``link_timeout_s`` (at most one per `ANNOUNCE_MIN_INTERVAL_S`);
 * target filtering: messages addressed to another system or component never leave `poll()`;
 * link loss (nothing valid for ``link_timeout_s``) and re-opening of transports that failed (a serial
   device that disappears and returns, a TCP peer that went away);
@@ -72,6 +77,10 @@ CONFIG: Section = {
     "reconnect_interval_s": Key(1.0, "how often a failed transport is re-opened", min=0.1, max=60.0),
     "heartbeat_hz": Key(1.0, "rate of our HEARTBEAT on every link (MAVLink's default is 1 Hz; some test tools "
                         "expect the type within 0.1 s of connecting and need 10)", min=0.1, max=50.0),
+    "discovery_heartbeat_hz": Key(5.0, "rate of our HEARTBEAT on a link that has heard nobody yet or lost "
+                                  "its peer (a ground station that discovers components by their HEARTBEAT "
+                                  "lists us within 1/rate of connecting); at most heartbeat_hz makes the "
+                                  "rate constant", min=0.1, max=50.0),
     **VEHICLE_CONFIG,  # the autopilot side's keys (vehicle.Vehicle reads them)
     "signing": {
         "enabled": Key(False, "sign outgoing frames and reject unsigned/wrongly signed commands and "
@@ -831,6 +840,11 @@ class TlogWriter:
 
 
 _FRAME_START = re.compile(b"[\xfd\xfe]")
+_HEARTBEAT = mavlink.MAVLink_heartbeat_message
+ANNOUNCE_MIN_INTERVAL_S = 0.2
+"""At most one extra HEARTBEAT per this interval per link, however many new peers appear (a flood of
+spoofed HEARTBEATs from fresh ids must not turn into a flood of ours)."""
+_PEERS_MAX = 64  # peers remembered per link; beyond that the ones not heard recently are forgotten
 _UNKNOWN = mavlink.MAVLink_unknown
 _EMPTY: tuple[()] = ()
 
@@ -859,6 +873,7 @@ class Link:
         self.mav_type = mav_type
         self.system_status = mavlink.MAV_STATE_ACTIVE
         self.heartbeat_period_s = 1.0 / float(cfg["heartbeat_hz"])
+        self.discovery_period_s = min(self.heartbeat_period_s, 1.0 / float(cfg["discovery_heartbeat_hz"]))
 
         self._tx = mavlink.MAVLink(None, self.identity.effective_system_id, self.identity.component_id)
         self._rx = mavlink.MAVLink(None)
@@ -878,6 +893,9 @@ class Link:
         }
         self._polled = False
         self._next_heartbeat = 0.0
+        self._peer_heard_s: dict[tuple[int, int], float] = {}  # last HEARTBEAT per (sysid, compid)
+        self._announce_due = False
+        self._last_announce_s = -float("inf")
         self._last_rx_s: float | None = None
         self.connected = False
         self.transport_ok = True
@@ -1039,6 +1057,8 @@ class Link:
                 c["reconnects"] += 1
                 log.info("%s: link back (%s)", self.name, self.transport.description)
         c["received"] += 1
+        if type(msg) is _HEARTBEAT:
+            self._heard_peer((src_sys, src_comp), now)
         # target filtering (§14 A7)
         tsys = getattr(msg, "target_system", 0)
         if tsys and not ident.addresses_us(tsys, now):
@@ -1049,6 +1069,20 @@ class Link:
             c["not_for_us"] += 1
             return False
         return True
+
+    def _heard_peer(self, peer: tuple[int, int], now: float) -> None:
+        """Note a peer's HEARTBEAT; a new (or returning) peer makes the next tick announce us."""
+        heard = self._peer_heard_s
+        last = heard.get(peer)
+        if last is None or now - last > self.cfg["link_timeout_s"]:
+            self._announce_due = True
+            if last is None and len(heard) >= _PEERS_MAX:
+                horizon = now - self.cfg["link_timeout_s"]
+                for old in [p for p, t in heard.items() if t < horizon]:
+                    del heard[old]
+                if len(heard) >= _PEERS_MAX:  # all recent (a flood of fresh ids): forget the oldest
+                    del heard[min(heard, key=heard.__getitem__)]
+        heard[peer] = now
 
     # ------------------------------------------------------------ send
 
@@ -1115,13 +1149,14 @@ class Link:
             if isinstance(self.transport, (SerialTransport, TcpTransport)):
                 self._transport_failed(OSError(errno.ETIMEDOUT, "silent"), quiet=True)
                 return
-        if self.heartbeat_enabled and self._polled and now >= self._next_heartbeat:
-            if self.identity.known or now >= self._sysid_deadline:
-                period = self.heartbeat_period_s
+        if self.heartbeat_enabled and self._polled and (self.identity.known or now >= self._sysid_deadline):
+            if now >= self._next_heartbeat:
+                period = self.heartbeat_period_s if self.connected else self.discovery_period_s
                 self._next_heartbeat = max(self._next_heartbeat + period, now + 0.5 * period) \
                     if self._next_heartbeat else now + period
-                self.send(mavlink.MAVLink_heartbeat_message(
-                    self.mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, self.system_status, 3))
+                self._send_heartbeat(now)
+            elif self._announce_due and now - self._last_announce_s >= ANNOUNCE_MIN_INTERVAL_S:
+                self._send_heartbeat(now)
         if self.signing is not None:
             self.signing.tick()
         if self.tlog is not None:
@@ -1130,6 +1165,11 @@ class Link:
             if self.counters["received"] == 0:
                 self._v1_warned = True
                 log.error("%s: %s", self.name, self.problems()[0])
+
+    def _send_heartbeat(self, now: float) -> None:
+        self._last_announce_s = now
+        self._announce_due = False  # whichever one goes announces us to the new peer too
+        self.send(_HEARTBEAT(self.mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, self.system_status, 3))
 
     def _transport_failed(self, exc: BaseException, quiet: bool = False) -> None:
         self.counters["read_errors"] += 1
@@ -1217,3 +1257,4 @@ def make_links(cfg: dict[str, Any], clock: Clock, transports: dict[str, Transpor
     tlog = TlogWriter.from_config(cfg, clock)
     return {name: Link(transport, clock, name=name, identity=identity, signing=signing, tlog=tlog, config=cfg)
             for name, transport in transports.items()}
+

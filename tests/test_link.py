@@ -138,7 +138,11 @@ def test_s04_heartbeat(mode):
     seen = []
     peer = Peer(1, 1)
 
+    far.write(autopilot_hb(peer))  # a link that hears its peer beats at heartbeat_hz
+
     def collect():
+        if abs(math.remainder(clock.now_s(), 1.0)) < 0.0025:
+            far.write(autopilot_hb(peer))
         for msg in peer.parse(far.read()):
             if msg.get_type() == "HEARTBEAT":
                 seen.append((clock.now_s(), msg))
@@ -151,6 +155,93 @@ def test_s04_heartbeat(mode):
         assert hb.system_status in (1, 3, 4)
         assert hb.get_srcComponent() == 154
     assert seen[-1][1].system_status == 4  # stabilising (the state says ANGLE mode)
+
+
+def heartbeats_sent(far, clock, out: list[float]) -> None:
+    out.extend(clock.now_s() for msg in Peer().parse(far.read()) if msg.get_type() == "HEARTBEAT")
+
+
+def running_link(**cfg):
+    """A link that has heard its autopilot and settled into its 1 Hz HEARTBEAT."""
+    clock = SimClock()
+    a, far = memory_pipe()
+    link = Link(a, clock, source_system=1, config=cfg or None)
+    far.write(autopilot_hb(Peer(1, 1)))
+    link.poll()
+    link.tick()
+    far.read()
+    return clock, far, link
+
+
+def step_link(clock, far, link, seconds: float, dt: float = 0.005, each=None) -> list[float]:
+    sent: list[float] = []
+    for _ in range(int(round(seconds / dt))):
+        clock.advance_by(dt)
+        if each is not None:
+            each()
+        link.poll()
+        link.tick()
+        heartbeats_sent(far, clock, sent)
+    return sent
+
+
+def test_heartbeat_goes_at_once_to_a_new_peer_and_not_again_to_a_known_one():
+    clock, far, link = running_link()
+    assert step_link(clock, far, link, 0.4) == []  # between two periodic ones (1 Hz)
+    gcs = Peer(255, 190)
+    far.write(gcs.encode(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)))
+    t_heard = clock.now_s()
+    sent = step_link(clock, far, link, 0.1)
+    assert len(sent) == 1 and sent[0] - t_heard <= 0.0051, (t_heard, sent)
+    clock.advance_by(1.0)  # the same peer's next HEARTBEAT is no news: only the periodic ones follow
+    link.tick()
+    far.read()
+    far.write(gcs.encode(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)))
+    sent = step_link(clock, far, link, 0.5)
+    assert sent == [], sent
+
+
+def test_a_flood_of_new_peers_cannot_raise_our_heartbeat_rate_past_the_limit():
+    from mavgimbal.link import ANNOUNCE_MIN_INTERVAL_S
+
+    clock, far, link = running_link()
+    n = [0]
+
+    def flood():  # 40 fresh (sysid, compid) pairs every 5 ms: 8000 new peers a second
+        for _ in range(40):
+            n[0] += 1
+            spoof = Peer(2 + n[0] % 250, 1 + (n[0] // 250) % 250)
+            far.write(spoof.encode(m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)))
+
+    seconds = 5.0
+    sent = step_link(clock, far, link, seconds, each=flood)
+    gaps = [b - a for a, b in zip(sent, sent[1:], strict=False)]
+    assert len(sent) <= seconds / ANNOUNCE_MIN_INTERVAL_S + seconds + 1, len(sent)
+    assert len(sent) >= seconds / ANNOUNCE_MIN_INTERVAL_S - 1, len(sent)  # it does keep announcing
+    assert min(gaps) >= 0.0, gaps
+    short = [g for g in gaps if g < ANNOUNCE_MIN_INTERVAL_S - 1e-9]
+    assert len(short) <= seconds + 1, short  # only into a periodic one, which is never delayed
+    assert len(link._peer_heard_s) <= 64  # memory stays bounded too
+
+
+def test_a_link_that_has_heard_nobody_announces_at_the_discovery_rate():
+    clock = SimClock()
+    a, far = memory_pipe()
+    link = Link(a, clock, source_system=1)
+    sent = step_link(clock, far, link, 2.0)
+    assert sent[0] <= 0.0051  # the first tick, not after a period
+    per = [b - a for a, b in zip(sent, sent[1:], strict=False)]
+    assert per and all(abs(p - 0.2) < 0.011 for p in per), per  # discovery_heartbeat_hz 5
+    far.write(autopilot_hb(Peer(1, 1)))
+    sent = step_link(clock, far, link, 2.5, each=lambda: far.write(autopilot_hb(Peer(1, 1)))
+                     if abs(math.remainder(clock.now_s(), 1.0)) < 0.0025 else None)
+    per = [b - a for a, b in zip(sent, sent[1:], strict=False)]
+    assert per and all(abs(p - 1.0) < 0.011 for p in per), (sent, per)  # heartbeat_hz once heard
+    clock2 = SimClock()
+    a2, far2 = memory_pipe()
+    steady = Link(a2, clock2, source_system=1, config={"discovery_heartbeat_hz": 0.5})
+    sent = step_link(clock2, far2, steady, 3.0)
+    assert len(sent) == 3, sent  # no faster than heartbeat_hz when discovery is set below it
 
 
 def test_s05_heartbeat_stops_with_the_loop_and_waits_for_it():

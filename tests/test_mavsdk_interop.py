@@ -117,7 +117,9 @@ def test_s57_gimbal_listed_with_manager_and_device_info(s):
     assert item.vendor_name == "mavgimbal" and item.model_name == "2-axis IMU gimbal"
     assert s.listed_after_s is not None
     print(f"MAVSDK listed the gimbal {s.listed_after_s:.3f} s after connecting")
-    assert s.listed_after_s < 3.0  # a bound that holds on a loaded machine; the time itself is printed
+    # our HEARTBEAT comes every 0.2 s until MAVSDK speaks (link.discovery_heartbeat_hz), and MAVSDK
+    # asks for the two information messages on it; the margin is for a loaded machine
+    assert s.listed_after_s < 0.8
     assert s.system.has_gimbal() and 154 in s.system.component_ids()
 
 
