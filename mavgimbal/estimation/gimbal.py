@@ -18,8 +18,15 @@ Each changed default and why:
   the gimbal a deviation is acceleration, not rotation; ``gate_timeout_s`` 5 s, longer than a
   carrier's acceleration or braking (the paper's "short-time" accelerations), after which the
   estimate, not the accelerometer, is taken to be wrong;
-* ``startup_s`` 2 s and ``rest_min_s`` 3 s: the start-up levelling stage covers the loop's own
-  settling, and a rest needs 3 s, so the camera's settling motion is not taken for gyro bias;
+* staged start-up, ``startup_s`` 1 s, ``tau_acc_start_s`` 0.3 s, ``tau_acc_ramp_s`` 30 s: a 1 s running
+  mean levels the camera from the accelerometer, then the gravity low-pass starts at 0.3 s and
+  lengthens linearly to ``tau_acc_s`` over 30 s. At boot the estimate is wrong by the loop's own
+  settling and by the turn-on bias not yet learnt; with 1.5 s from the start that error decays slowly
+  while the carrier already sways, and the camera follows the error. The short constant corrects it in
+  a few tenths of a second, at the price of more accelerometer noise only while the ramp lasts. The
+  gate narrows with the time constant meanwhile (:mod:`.tilt`), so a carrier's acceleration leaks no
+  more than with the full constant;
+* ``rest_min_s`` 3 s: a rest needs 3 s, so the camera's settling motion is not taken for gyro bias;
 * ``bias_rest_tau_s`` 30 s, ``bias_gain_per_s`` 0.2: in the closed loop the camera moves whenever the
   estimate changes, so at "rest" the gyro also sees that motion; the bias is learnt mostly from the
   inclination correction (well observed while the camera is held level), slowly at rest.
@@ -38,7 +45,9 @@ GIMBAL_DEFAULTS = {
     "gate_persist_s": 0.0,
     "gate_duty_max": 1.0,
     "gate_timeout_s": 5.0,
-    "startup_s": 2.0,
+    "tau_acc_start_s": 0.3,
+    "tau_acc_ramp_s": 30.0,
+    "startup_s": 1.0,
     "rest_min_s": 3.0,
     "bias_rest_tau_s": 30.0,
     "bias_gain_per_s": 0.2,

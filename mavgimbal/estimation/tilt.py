@@ -12,6 +12,11 @@ from mavgimbal.schema import Key, Section, validate
 CONFIG: Section = {
     "tau_acc_s": Key(3.0, "time constant of the inertial-frame accelerometer low-pass that defines "
                      "the gravity direction (s)", min=0.01, max=1000.0),
+    "tau_acc_start_s": Key(0.0, "staged start-up: after the start-up stage the gravity low-pass starts "
+                           "with this time constant and lengthens to tau_acc_s over tau_acc_ramp_s "
+                           "(s; 0: tau_acc_s from the start)", min=0.0, max=1000.0),
+    "tau_acc_ramp_s": Key(0.0, "staged start-up: how long the gravity low-pass's time constant takes to "
+                          "grow from tau_acc_start_s to tau_acc_s (s)", min=0.0, max=3600.0),
     "tau_fast_s": Key(0.04, "time constant of the short accelerometer low-pass the gate tests (s)",
                       min=0.0, max=10.0),
     "gate_angle_deg": Key(8.0, "consistency test: largest angle between the measured and the "
@@ -90,7 +95,11 @@ class TiltEstimator(EstimatorBase):
       aside only above ``bias_averaging_min_dps`` (motion that is mostly fast rotation);
     * staged start-up: for ``startup_s`` after the first sample the gate is off and the long filter is
       a running mean (gain ``dt/t``), then the Butterworth takes over from that mean; the stage runs
-      again at the first rest (with the bias now known), after a gap and after gyro saturation.
+      again at the first rest (with the bias now known), after a gap and after gyro saturation. After
+      each such stage the long filter's time constant may start short (``tau_acc_start_s``) and grow
+      linearly to ``tau_acc_s`` over ``tau_acc_ramp_s`` (off by default); meanwhile the gate's angle
+      narrows in the same proportion (to a third at most), since a deviation let through moves a
+      short low-pass faster.
 
     Robustness: dt <= 0, NaN or inf skip the integration; gaps are integrated up to ``dt_max_s``; a
     NaN/inf/zero (free fall) or saturated accelerometer sample is not used; saturated gyro samples are
@@ -100,16 +109,19 @@ class TiltEstimator(EstimatorBase):
     KIND = "tilt"
     SECTION: Section = CONFIG  # the config section (its defaults); a subclass may bring other defaults
     _COEFFICIENTS = frozenset({
-        "_tau_acc", "_tau_fast", "_gate_rad", "_mag_gate", "_hold", "_persist", "_rate_ref2", "_duty_max",
+        "_tau_acc", "_tau_start", "_tau_ramp",
+        "_tau_fast", "_gate_rad", "_mag_gate", "_hold", "_persist", "_rate_ref2", "_duty_max",
         "_tau_duty", "_timeout", "_w_rej", "_startup", "_kb", "_spin2", "_avg_rate2", "_bclip", "_rest_g2",
         "_rest_a2", "_rest_min", "_tau_rest", "_tau_brest", "_gsat", "_asat", "_dt_max",
         # derived from the sample period, recomputed when it changes
-        "_coef_dt", "_bw_coef", "_k_fast", "_k_rest", "_k_brest", "_k_duty"})
+        "_coef_dt", "_bw_coef", "_bw_tau", "_k_fast", "_k_rest", "_k_brest", "_k_duty"})
 
     def __init__(self, params: dict[str, Any] | None = None) -> None:
         p = validate(self.SECTION, params, f"estimator.{self.KIND}")
         self.params = p
         self._tau_acc = p["tau_acc_s"]
+        self._tau_start = p["tau_acc_start_s"] if 0.0 < p["tau_acc_start_s"] < self._tau_acc else self._tau_acc
+        self._tau_ramp = p["tau_acc_ramp_s"]
         self._tau_fast = p["tau_fast_s"]
         self._gate_rad = p["gate_angle_deg"] * DEG
         self._mag_gate = p["gate_mag_g"]
@@ -220,11 +232,27 @@ class TiltEstimator(EstimatorBase):
     def _coefs(self, dt: float) -> None:
         # first-order low-pass gains k = dt/(tau + dt); cached because dt rarely changes
         self._coef_dt = dt
-        self._bw_coef = self._butter(self._tau_acc, dt)
+        self._bw_tau = self._tau_of(self._t_run)
+        self._bw_coef = self._butter(self._bw_tau, dt)
         self._k_fast = dt / (self._tau_fast + dt)
         self._k_rest = dt / (self._tau_rest + dt)
         self._k_brest = dt / (self._tau_brest + dt)
         self._k_duty = dt / (self._tau_duty + dt)
+
+    def _tau_of(self, t_run: float) -> float:
+        """Gravity low-pass time constant ``t_run`` after the start of the start-up stage.
+
+        Staged start-up (as VQF's and the tilt filter's): right after levelling, a wrong estimate
+        (the loop's own settling, a turn-on bias not yet learnt) decays with a short time constant;
+        it then grows linearly to ``tau_acc_s``, the value that balances the sensor's noises.
+        """
+        tau = self._tau_acc
+        t = t_run - self._startup
+        if self._tau_start < tau and t < self._tau_ramp:
+            if t <= 0.0:
+                return self._tau_start
+            return self._tau_start + (tau - self._tau_start) * (t / self._tau_ramp)
+        return tau
 
     @staticmethod
     def _butter(tau_s: float, dt: float) -> tuple[float, float, float]:
@@ -430,8 +458,14 @@ class TiltEstimator(EstimatorBase):
         elif rest:
             accepted, reason = True, "rest"
         else:
-            accepted, reason = self._gate_in_motion(dt, w2, ang < self._gate_rad and mag_err < self._mag_gate,
-                                                    ang >= self._gate_rad)
+            gate = self._gate_rad
+            if t_run - self._startup < self._tau_ramp and self._tau_start < self._tau_acc:
+                tau = self._tau_of(t_run)
+                # while the low-pass is short, a deviation the gate lets through moves the estimate
+                # faster: a gate narrowed in proportion (down to a half) keeps what leaks the same
+                r = tau / self._tau_acc
+                gate *= r if r > 0.5 else 0.5
+            accepted, reason = self._gate_in_motion(dt, w2, ang < gate and mag_err < self._mag_gate, ang >= gate)
         if accepted:
             self._t_rej = 0.0
         else:
@@ -490,6 +524,11 @@ class TiltEstimator(EstimatorBase):
             sz += k * (ez - sz)
             self._bw = (sx, sx, sy, sy, sz, sz, sx, sx, sy, sy, sz, sz)
         else:
+            if self._bw_tau != self._tau_acc or self._t_run - self._startup < self._tau_ramp:
+                tau = self._tau_of(self._t_run)
+                if tau != self._bw_tau:
+                    self._bw_tau = tau
+                    self._bw_coef = self._butter(tau, self._coef_dt)
             if not accepted:
                 # a rejected sample is replaced by the current estimate (weighted): the filter coasts
                 w = self._w_rej
