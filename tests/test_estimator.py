@@ -348,7 +348,7 @@ def test_random_garbage_never_makes_nan(kind):
             + list(est.rate_rad_s)
         assert all(math.isfinite(v) for v in vals), (gyr, acc, dt)
 
-# ---------------------------------------------------------------- mahony and gyro
+# ---------------------------------------------------------------- mahony (the stabilizer's default) and gyro
 
 DT = 1.0 / 819.2
 D = math.radians

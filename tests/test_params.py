@@ -158,9 +158,7 @@ def test_int32_accepted_in_both_encodings() -> None:
 
 
 def test_estimator_gain_rebuilds_the_running_estimator_from_its_state() -> None:
-    cfg = config.default_config()
-    cfg["stabilizer"]["estimator"] = "mahony"
-    svc, _, stab = service(cfg)
+    svc, _, stab = service()
     assert stab.p.estimator == "mahony"
     for _ in range(2000):
         stab.attitude.update((0.01, -0.02, 0.0), (0.5, 0.0, -9.7), 1 / 819.2)

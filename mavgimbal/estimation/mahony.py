@@ -1,4 +1,4 @@
-"""A Mahony filter on the gravity vector with a gated accelerometer (complementary filter with a bias integrator)."""
+"""The stabilizer's default: a Mahony filter on the gravity vector with a gated accelerometer."""
 
 from __future__ import annotations
 
