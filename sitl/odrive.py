@@ -184,6 +184,9 @@ class SimulatedOdrive:
         # exact request lines whose handling does not depend on their bytes beyond what was parsed once
         self._cache: dict[bytes, Callable[[], None]] = {}
         self._out: list[bytes] = []  # replies of this service call, written at once
+        # ``v <axis> `` as it starts a velocity line, and the XOR of those four bytes (see `_fast_velocity`)
+        self._v_prefix = {b"v %d " % n: n for n in range(len(self.axes))}
+        self._v_prefix_ck = [reduce(xor, b"v %d " % n, 0) for n in range(len(self.axes))]
 
     # ------------------------------------------------------------ wiring
 
@@ -246,7 +249,8 @@ class SimulatedOdrive:
                             pass
                         self._out.clear()
         for a in self.axes:
-            a.check_watchdog(now_s)
+            if a.enable_watchdog:  # (checked here first: this runs every simulation step)
+                a.check_watchdog(now_s)
 
     def _parse(self, data: bytes) -> None:
         # any of \r \n ! ends a line; an over-long line is dropped up to its end
@@ -279,7 +283,8 @@ class SimulatedOdrive:
 
     def _cached_motion(self, op: str, axis: TwinAxis, use_ck: bool) -> Callable[[], None]:
         if op == "f":
-            return lambda: self._respond(f"{axis.pos_estimate:f} {axis.vel_estimate:f}", use_ck)
+            respond = self._respond_bytes
+            return lambda: respond(b"%f %f" % (axis.pos_estimate, axis.vel_estimate), use_ck)
 
         def feed() -> None:
             axis.last_feed_s = self._now_s
@@ -287,28 +292,33 @@ class SimulatedOdrive:
 
     def _fast_velocity(self, line: bytes) -> bool:
         """``v <axis> <vel>*NN`` with a good checksum, handled without the general parser (it comes
-        twice per command batch); anything else goes the general way."""
-        star = line.find(b"*")
+        twice per command batch); anything else (a torque feed-forward, no checksum, odd spacing, a
+        comment) goes the general way, which gives the same result or the error reply."""
+        n = self._v_prefix.get(line[:4])
+        if n is None:
+            return False
+        star = line.find(b"*", 4)
         if star < 0:
             return False
-        parts = line[:star].split()
+        value_text = line[4:star]
         tail = line[star + 1:]
-        if len(parts) != 3 or not tail.isdigit() or int(tail) != reduce(xor, line[:star], 0) \
-                or parts[1] not in (b"0", b"1"):
+        if not tail.isdigit() or int(tail) != self._v_prefix_ck[n] ^ reduce(xor, value_text, 0):
             return False
         try:
-            value = float(parts[2])
+            value = float(value_text)  # fails on a second number (feed-forward) or a ';' comment
         except ValueError:
             return False
         self.counters["lines"] += 1
-        axis = self.axes[int(parts[1])]
+        axis = self.axes[n]
         axis.control_mode = 2
         axis.input_vel = value
         axis.last_feed_s = self._now_s
         return True
 
     def _respond(self, text: str, with_checksum: bool) -> None:
-        body = text.encode("ascii")
+        self._respond_bytes(text.encode("ascii"), with_checksum)
+
+    def _respond_bytes(self, body: bytes, with_checksum: bool) -> None:
         out = body + (b"*%d\r\n" % reduce(xor, body, 0) if with_checksum else b"\r\n")
         if self.garble_share and self._rng.random() < self.garble_share:
             out = self._garble(out[:-2]) + b"\r\n"
@@ -344,7 +354,7 @@ class SimulatedOdrive:
         elif op == "r" and parts[0] == "r":
             self._read(parts, use_ck)
             if len(parts) == 2 and parts[1] in self._props and len(self._cache) < 256:
-                self._cache[raw] = lambda: self._read(parts, use_ck)  # noqa: B023 - bound per line
+                self._cache[raw] = self._cached_read(self._props[parts[1]][0], use_ck)
         elif op == "w" and parts[0] == "w":
             self._write(parts, use_ck)
         elif op == "s":
@@ -459,6 +469,18 @@ class SimulatedOdrive:
             })
         return tree
 
+    @staticmethod
+    def _value_text(value: Any) -> bytes:
+        if isinstance(value, bool):
+            return b"1" if value else b"0"
+        if isinstance(value, float):
+            return _fmt_float(value).encode("ascii")
+        return str(value).encode("ascii")
+
+    def _cached_read(self, getter: Callable[[], Any], use_ck: bool) -> Callable[[], None]:
+        respond, text = self._respond_bytes, self._value_text
+        return lambda: respond(text(getter()), use_ck)
+
     def _read(self, parts: list[str], use_ck: bool) -> None:
         if len(parts) < 2:
             self._respond("invalid command format", use_ck)
@@ -467,14 +489,7 @@ class SimulatedOdrive:
         if entry is None:
             self._respond("invalid property", use_ck)
             return
-        value = entry[0]()
-        if isinstance(value, bool):
-            text = "1" if value else "0"
-        elif isinstance(value, float):
-            text = _fmt_float(value)
-        else:
-            text = str(value)
-        self._respond(text, use_ck)
+        self._respond_bytes(self._value_text(entry[0]()), use_ck)
 
     def _write(self, parts: list[str], use_ck: bool) -> None:
         if len(parts) < 2:

@@ -342,6 +342,11 @@ class OdriveOutput:
         self._feedback_lines = encode_line(f"f {self._axes[0]}", ck) + encode_line(f"f {self._axes[1]}", ck)
         self._feed_lines = encode_line(f"u {self._axes[0]}", ck) + encode_line(f"u {self._axes[1]}", ck)
         self._error_lines = tuple(encode_line(f"r axis{a}.error", ck) for a in self._axes)
+        # the constant part of each batch (feedback reads + the error poll of axis K), and the ``v <axis> ``
+        # prefix of each velocity line with the XOR of its bytes, so a batch formats only the two values
+        self._batch_tails = (self._feedback_lines + self._error_lines[0], self._feedback_lines + self._error_lines[1])
+        self._v_prefix = tuple(b"v %d " % ax.axis for ax in (params.pitch, params.yaw))
+        self._v_prefix_ck = tuple(checksum(x) for x in self._v_prefix)
         self._period_s = 1.0 / params.command_rate_hz
         self._rx = bytearray()
         self.phase = Phase.STARTING
@@ -488,7 +493,16 @@ class OdriveOutput:
                 raw = raw[:-1]
             if not raw:
                 continue
-            text = decode_reply(raw, ck)
+            text = None
+            if ck:  # decode_reply, inlined: three lines per batch
+                star = raw.rfind(b"*")
+                if star >= 0:
+                    tail = raw[star + 1:]
+                    body = raw[:star]
+                    if tail.isdigit() and int(tail) == checksum(body):
+                        text = body.decode("ascii", "replace")
+            else:
+                text = raw.decode("ascii", "replace")
             if text is None:
                 self.counters["bad_checksum"] += 1
                 text = "\x00"  # a reply that is there but unreadable: it still closes its request
@@ -499,7 +513,16 @@ class OdriveOutput:
         return True
 
     def _on_line(self, text: str, now: float) -> None:
-        if self.phase is Phase.STARTING:
+        phase = self.phase
+        if phase is Phase.RUNNING and " " in text and text[0] in "-0123456789":
+            # a feedback line (``<pos> <vel>``; no error reply starts with a sign or digit)
+            batch = self._batch
+            batch.append(text)
+            if len(batch) > 2:
+                del batch[0]
+                self.counters["desync"] += 1
+            return
+        if phase is Phase.STARTING:
             if self._skip_lines > 0:  # replies to the batches sent before the error was seen
                 self._skip_lines -= 1
                 return
@@ -512,9 +535,10 @@ class OdriveOutput:
             self._awaiting = None
             self._advance(text, now)
             return
-        if text.startswith(ERROR_REPLIES):
+        failed = text.startswith(ERROR_REPLIES)
+        if failed:
             self.counters["error_replies"] += 1
-        if " " not in text or text.startswith(ERROR_REPLIES):
+        if failed or " " not in text:
             # the error poll's reply (or its failure) closes a batch
             self._outstanding = max(0, self._outstanding - 1)
             batch, self._batch = self._batch, []
@@ -523,7 +547,7 @@ class OdriveOutput:
                 if len(batch) == 2:
                     self._take_feedback(batch, t_s)
                 return
-            if len(batch) != 2 or text.startswith(ERROR_REPLIES) or text == "\x00":
+            if len(batch) != 2 or failed or text == "\x00":
                 self.counters["desync"] += 1
                 return
             self._take_feedback(batch, t_s)
@@ -580,17 +604,22 @@ class OdriveOutput:
                 wp = wy = 0.0
             if not (math.isfinite(wp) and math.isfinite(wy)):
                 wp = wy = 0.0
-            a, b = self.p.pitch, self.p.yaw
-            ck = self._ck
-            lines = (encode_line(f"v {a.axis} {a.direction * wp / TWO_PI:.5f}", ck)
-                     + encode_line(f"v {b.axis} {b.direction * wy / TWO_PI:.5f}", ck))
+            p = self.p
+            vp = b"%.5f" % (p.pitch.direction * wp / TWO_PI)  # = f"{x:.5f}", without a str to encode
+            vy = b"%.5f" % (p.yaw.direction * wy / TWO_PI)
+            pp, py = self._v_prefix
+            if self._ck:
+                cp, cy = self._v_prefix_ck
+                lines = b"%s%s*%d\n%s%s*%d\n" % (pp, vp, cp ^ checksum(vp), py, vy, cy ^ checksum(vy))
+            else:
+                lines = b"%s%s\n%s%s\n" % (pp, vp, py, vy)
             if not self._closed_loop:  # back from OFF: into closed loop again (the setpoint is set first)
-                lines += b"".join(encode_line(f"w axis{x}.requested_state {AXIS_STATE_CLOSED_LOOP_CONTROL}", ck)
+                lines += b"".join(encode_line(f"w axis{x}.requested_state {AXIS_STATE_CLOSED_LOOP_CONTROL}", self._ck)
                                   for x in self._axes)
                 self._closed_loop = True
         if self._outstanding < 3:  # replies overdue: keep commanding, do not pile up requests
             self._batches += 1
-            lines += self._feedback_lines + self._error_lines[self._batches & 1]
+            lines += self._batch_tails[self._batches & 1]
             self._outstanding += 1
             self._sent_s.append(self.clock.now_s())
         if lines:
