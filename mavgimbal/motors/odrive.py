@@ -390,7 +390,7 @@ class OdriveOutput:
             self._next_send_s = max(self._next_send_s + self._period_s, now - self._period_s)
             # send, then read: what has come back by now (on USB the replies to the batch before;
             # a board that answers at once, this batch's too)
-            self._send_batch(cmd)
+            self._send_batch(cmd, now)
             if not self._receive(now) or self.phase is not Phase.RUNNING:
                 return
             if now - self._last_reply_s > self.p.reply_timeout_s:
@@ -588,7 +588,7 @@ class OdriveOutput:
             if math.isfinite(pos) and math.isfinite(vel):
                 self._pos_turns[i], self._vel_turns[i] = pos, vel
 
-    def _send_batch(self, cmd: MotorCommand) -> None:
+    def _send_batch(self, cmd: MotorCommand, now: float) -> None:
         state = cmd.state
         if state is MotorState.OFF:
             if self._closed_loop:
@@ -621,7 +621,7 @@ class OdriveOutput:
             self._batches += 1
             lines += self._batch_tails[self._batches & 1]
             self._outstanding += 1
-            self._sent_s.append(self.clock.now_s())
+            self._sent_s.append(now)
         if lines:
             self._write(lines)
 
