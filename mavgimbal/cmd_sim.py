@@ -100,6 +100,11 @@ def _readable(summary: dict[str, Any]) -> str:
         lp = summary["loop_period_ms"]
         lines.append(f"control loop period: median {lp['median']:.4f} ms, p99 {lp['p99']:.4f} ms "
                      f"(nominal {lp['nominal']:.4f} ms)")
+    slips = summary.get("realtime_slips")
+    if slips and slips["count"]:
+        lines.append(f"slower than real time: simulated time stopped over {slips['count']} stalls of the "
+                     f"process longer than {slips['max_gap_s'] * 1e3:.1f} ms (total {slips['total_s']:.3f} s, "
+                     f"longest {slips['longest_s'] * 1e3:.1f} ms)")
     if summary["imu_faults"]:
         lines.append("IMU faults: " + ", ".join(f"{k} {v}" for k, v in summary["imu_faults"].items()))
     if summary.get("realtime_setup"):

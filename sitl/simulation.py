@@ -6,7 +6,9 @@ then runs one app cycle. MAVLink bytes pass through in-memory pipes, so the link
 on hardware, and a run is reproducible from its seed.
 
 Real time (`realtime=True`): the same loop paced by the wall clock; the simulated autopilot and the
-app talk over UDP on loopback, and the app's ground-station endpoint is open.
+app talk over UDP on loopback, and the app's ground-station endpoint is open. When the process is
+stalled (a busy machine), simulated time stops rather than jumping (`sitl.realtime_clock`): the run
+becomes slower than real time, and the summary's ``realtime_slips`` says by how much.
 
 Behind a real autopilot (`autopilot=CONNECTION`, always real time): no simulated autopilot; the app's
 autopilot link opens CONNECTION, and the carrier the plant and the simulated ADIS16350 sit on moves as
@@ -40,11 +42,17 @@ from sitl.ground_station import SimulatedGroundStation
 from sitl.motion import CarrierMotion
 from sitl.odrive import odrive_on_pipe
 from sitl.plant import GimbalPlant, PlantParams, SimulatedMotors
+from sitl.realtime_clock import SlippingClock
 from sitl.scenarios import DEFAULT_SCENARIO, SCENARIOS, sway_motion
 from sitl.servo import servo_rig
 
 SAMPLE_PERIOD_S = 1.0 / 819.2
 _ONE_PERIOD_S = SAMPLE_PERIOD_S * (1.0 + 1e-6)  # a step no longer than this is integrated in one go
+# Real time: the longest gap between two clock readings taken as the process running; beyond it the
+# process was stalled and simulated time slips (sitl.realtime_clock). Four sample periods: well under
+# the app's 20 ms "IMU silent" failure and short enough that the plant moving with the motor command
+# held over it stays far from the ADIS16350's ±300 °/s gyro range.
+REALTIME_MAX_GAP_S = 4 * SAMPLE_PERIOD_S
 
 
 def free_udp_port() -> int:
@@ -175,7 +183,10 @@ class Simulation:
         self.target_yaw_deg = scenario.yaw_deg if options.yaw_deg is None else options.yaw_deg
         self.target_yaw_earth = scenario.yaw_earth if options.yaw_earth is None else options.yaw_earth
 
-        self.clock: SimClock | MonotonicClock = MonotonicClock() if options.realtime else SimClock()
+        # real time: a stall of the process (a busy machine) makes simulated time fall behind the wall
+        # clock instead of moving the world by the whole stall with the controller frozen
+        self.clock: SimClock | MonotonicClock = \
+            SlippingClock(REALTIME_MAX_GAP_S) if options.realtime else SimClock()
         clock = self.clock
         self.plant = GimbalPlant(options.plant)
         self.sensor = SimulatedAdis16350(clock, seed=options.seed)
@@ -461,6 +472,8 @@ class Simulation:
                 "median": hist.quantile_s(0.5) * 1000.0,
                 "p99": hist.quantile_s(0.99) * 1000.0,
             }
+            if isinstance(self.clock, SlippingClock):  # stalls over which simulated time stopped
+                out["realtime_slips"] = self.clock.stats()
         return out
 
     def close(self) -> None:

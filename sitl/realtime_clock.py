@@ -1,0 +1,75 @@
+"""Wall-clock time for the real-time simulation, which falls behind the wall clock over stalls.
+
+In real time the simulated world (carrier, plant, ADIS16350) and the app share one process. When the
+operating system does not run that process for tens of milliseconds (a busy machine), a plain wall
+clock would make the world jump by the whole stall at the next step: the plant integrated over it
+with the controller's last command frozen, and the app finding its IMU silent for that long. Neither
+happens to the product on its own computer, where the world does not stop while the app is not
+scheduled, and the app's own stall would be measured by the same clock.
+
+`SlippingClock` reads the wall clock, but a gap between two readings longer than `max_gap_s` (with no
+`sleep_until` that asked for it) counts as a stall: time advances by `max_gap_s` only, and the rest is
+*slipped*: simulated time falls behind wall time from then on. The run degrades to slower than real
+time instead of teleporting the plant; `slips` and `slipped_s` say how often and by how much. The
+clock never goes backwards, and a `sleep_until(t)` that wakes late resumes at `t` plus at most
+`max_gap_s`, so a late wake-up is a stall like any other.
+
+Only one thread may read it (the simulation loop runs the world and the app in one thread).
+"""
+
+from __future__ import annotations
+
+import time
+
+from mavgimbal.clock import MonotonicClock
+
+
+class SlippingClock(MonotonicClock):
+    """A `MonotonicClock` whose time stops over stalls longer than `max_gap_s` (see the module doc)."""
+
+    def __init__(self, max_gap_s: float) -> None:
+        if not max_gap_s > 0.0:
+            raise ValueError(f"max_gap_s must be > 0, got {max_gap_s!r}")
+        super().__init__()
+        self.max_gap_s = float(max_gap_s)
+        self._slip_s = 0.0
+        self._last_s = 0.0
+        self.slips = 0
+        self.slipped_s = 0.0
+        self.longest_slip_s = 0.0
+
+    def _wall_s(self) -> float:
+        return time.monotonic() - self._t0 - self._slip_s
+
+    def now_s(self) -> float:
+        t = self._wall_s()
+        last = self._last_s
+        gap = t - last
+        if gap > self.max_gap_s:
+            lost = gap - self.max_gap_s
+            self._slip_s += lost
+            self.slips += 1
+            self.slipped_s += lost
+            if lost > self.longest_slip_s:
+                self.longest_slip_s = lost
+            t = last + self.max_gap_s
+        if t > last:
+            self._last_s = t
+        return self._last_s
+
+    def sleep_until(self, t_s: float) -> None:
+        # as MonotonicClock: sleep most of the way, then spin (time.sleep overshoots by ~0.1 ms)
+        while True:
+            remaining_s = t_s - self._wall_s()
+            if remaining_s <= 0.0:
+                break
+            if remaining_s > 0.0005:
+                time.sleep(remaining_s - 0.0003)
+        if t_s > self._last_s:
+            self._last_s = t_s  # the wait was asked for: time up to t_s is not a stall
+        self.now_s()
+
+    def stats(self) -> dict[str, float | int]:
+        """How often and by how much simulated time fell behind the wall clock."""
+        return {"count": self.slips, "total_s": round(self.slipped_s, 6),
+                "longest_s": round(self.longest_slip_s, 6), "max_gap_s": self.max_gap_s}
