@@ -9,10 +9,12 @@ scheduled, and the app's own stall would be measured by the same clock.
 
 `SlippingClock` reads the wall clock, but a gap between two readings longer than `max_gap_s` (with no
 `sleep_until` that asked for it) counts as a stall: time advances by `max_gap_s` only, and the rest is
-*slipped*: simulated time falls behind wall time from then on. The run degrades to slower than real
-time instead of teleporting the plant; `slips` and `slipped_s` say how often and by how much. The
-clock never goes backwards, and a `sleep_until(t)` that wakes late resumes at `t` plus at most
-`max_gap_s`, so a late wake-up is a stall like any other.
+*slipped*: simulated time falls behind wall time. The loop then wins it back in small pieces
+(`catch_up`, a fraction of a sample period per cycle, while the controller runs every cycle) when the
+machine lets it; up to `max_lag_s` of it, and what is beyond is given up for good. On a machine too
+busy for real time the run degrades to slower than real time instead of teleporting the plant;
+`stats()` says how often and by how much. The clock never goes backwards, and a `sleep_until(t)`
+that wakes late resumes at `t` plus at most `max_gap_s`, so a late wake-up is a stall like any other.
 
 Only one thread may read it (the simulation loop runs the world and the app in one thread).
 """
@@ -27,16 +29,18 @@ from mavgimbal.clock import MonotonicClock
 class SlippingClock(MonotonicClock):
     """A `MonotonicClock` whose time stops over stalls longer than `max_gap_s` (see the module doc)."""
 
-    def __init__(self, max_gap_s: float) -> None:
-        if not max_gap_s > 0.0:
-            raise ValueError(f"max_gap_s must be > 0, got {max_gap_s!r}")
+    def __init__(self, max_gap_s: float, max_lag_s: float = 0.5) -> None:
+        if not max_gap_s > 0.0 or not max_lag_s >= 0.0:
+            raise ValueError(f"max_gap_s must be > 0 and max_lag_s >= 0, got {max_gap_s!r}, {max_lag_s!r}")
         super().__init__()
         self.max_gap_s = float(max_gap_s)
-        self._slip_s = 0.0
+        self.max_lag_s = float(max_lag_s)
+        self._slip_s = 0.0  # how far simulated time is behind the wall clock
         self._last_s = 0.0
         self.slips = 0
         self.slipped_s = 0.0
         self.longest_slip_s = 0.0
+        self.given_up_s = 0.0
 
     def _wall_s(self) -> float:
         return time.monotonic() - self._t0 - self._slip_s
@@ -52,6 +56,11 @@ class SlippingClock(MonotonicClock):
             self.slipped_s += lost
             if lost > self.longest_slip_s:
                 self.longest_slip_s = lost
+            if self._slip_s > self.max_lag_s:  # too far behind to win back: the rest is lost for good
+                excess = self._slip_s - self.max_lag_s
+                self.given_up_s += excess
+                self._t0 += excess
+                self._slip_s = self.max_lag_s
             t = last + self.max_gap_s
         if t > last:
             self._last_s = t
@@ -69,7 +78,21 @@ class SlippingClock(MonotonicClock):
             self._last_s = t_s  # the wait was asked for: time up to t_s is not a stall
         self.now_s()
 
+    @property
+    def lag_s(self) -> float:
+        """How far simulated time is behind the wall clock now (at most `max_lag_s`)."""
+        return self._slip_s
+
+    def catch_up(self, max_s: float) -> None:
+        """Win back up to `max_s` of the lag: time jumps ahead by that much (forward only)."""
+        step = min(self._slip_s, max_s)
+        if step > 0.0:
+            t = self.now_s()
+            self._slip_s -= step
+            self._last_s = t + step  # a jump that was asked for, not a stall
+
     def stats(self) -> dict[str, float | int]:
         """How often and by how much simulated time fell behind the wall clock."""
         return {"count": self.slips, "total_s": round(self.slipped_s, 6),
-                "longest_s": round(self.longest_slip_s, 6), "max_gap_s": self.max_gap_s}
+                "longest_s": round(self.longest_slip_s, 6), "max_gap_s": self.max_gap_s,
+                "given_up_s": round(self.given_up_s, 6), "lag_at_end_s": round(self._slip_s, 6)}

@@ -53,6 +53,8 @@ _ONE_PERIOD_S = SAMPLE_PERIOD_S * (1.0 + 1e-6)  # a step no longer than this is 
 # the app's 20 ms "IMU silent" failure and short enough that the plant moving with the motor command
 # held over it stays far from the ADIS16350's ±300 °/s gyro range.
 REALTIME_MAX_GAP_S = 4 * SAMPLE_PERIOD_S
+# ... and how much of the lag each cycle wins back: the app then sees 1.5 periods per cycle at most
+REALTIME_CATCH_UP_S = 0.5 * SAMPLE_PERIOD_S
 
 
 def free_udp_port() -> int:
@@ -402,6 +404,7 @@ class Simulation:
             next_t = start
             periods = self.periods
             first = True
+            catch_up = isinstance(clock, SlippingClock)
             wait_autopilot_s = self.options.autopilot_wait_s if self.options.autopilot is not None else None
             while self._stop_reason is None:
                 next_t += SAMPLE_PERIOD_S
@@ -414,6 +417,8 @@ class Simulation:
                 first = False
                 self.step(now - start, now - last)
                 last = now
+                if catch_up and clock.lag_s:  # type: ignore[attr-defined]
+                    clock.catch_up(REALTIME_CATCH_UP_S)  # type: ignore[attr-defined]
                 if self.on_cycle is not None:
                     self.on_cycle(now)
                 if wait_autopilot_s is not None and now - start >= wait_autopilot_s:

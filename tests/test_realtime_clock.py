@@ -45,3 +45,18 @@ def test_never_goes_backwards():
 def test_max_gap_must_be_positive():
     with pytest.raises(ValueError):
         SlippingClock(0.0)
+
+
+def test_the_lag_is_won_back_in_pieces_and_bounded():
+    clock = SlippingClock(0.005, max_lag_s=0.03)
+    clock.now_s()
+    time.sleep(0.1)  # a 100 ms stall: 95 ms behind, of which 30 ms may be won back
+    t1 = clock.now_s()
+    assert clock.lag_s == pytest.approx(0.03) and clock.given_up_s >= 0.06
+    clock.catch_up(0.001)
+    t2 = clock.now_s()
+    assert t2 - t1 >= 0.001 and clock.lag_s == pytest.approx(0.029)
+    for _ in range(100):
+        clock.catch_up(0.001)
+    assert clock.lag_s == 0.0 and clock.now_s() >= t1 + 0.03
+    assert clock.stats()["lag_at_end_s"] == 0.0
