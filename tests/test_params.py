@@ -166,9 +166,7 @@ def test_estimator_gain_rebuilds_the_running_estimator_from_its_state() -> None:
     svc.handle(psets("GMB_MAH_KP", 2.0), 1.0, "gcs")
     assert stab.attitude.kp == 2.0 and stab.attitude.params["kp_per_s"] == 2.0
     after = stab.attitude.state
-    assert after.values["bias_rad_s" if "bias_rad_s" in after.values else "bx"] == \
-        before.values["bias_rad_s" if "bias_rad_s" in before.values else "bx"]
-    assert after.values["_t_s"] == before.values["_t_s"]
+    assert after.values["bx"] == before.values["bx"] and after.values["_t_s"] == before.values["_t_s"]
     # another estimator's parameter is stored for when it is selected; the running one is untouched
     est = stab.attitude
     svc.handle(psets("GMB_KF_R", 0.05), 1.0, "gcs")
