@@ -281,6 +281,9 @@ class GimbalProtocol:
             self.default_interval[ID_MANAGER_STATUS] = int(round(1e6 / cfg["manager_status_rate_hz"]))
         self._link_interval: dict[str | None, dict[int, int]] = {None: dict(self.default_interval)}
         self._due: dict[tuple[str | None, int], float | None] = {}
+        # per stream id, the links with an interval of their own (rebuilt when SET_MESSAGE_INTERVAL
+        # changes one): the status streams are scheduled on every control cycle
+        self._own_links: dict[int, tuple[str, ...]] = {}
         self._cmd_link: str | None = None  # the link of the command being handled
         self._last_281_flags: int | None = None
         self._last_state: GimbalState | None = None
@@ -540,6 +543,7 @@ class GimbalProtocol:
             return R_DENIED, []
         link = self._cmd_link
         own = self._link_interval.setdefault(link, {})
+        self._own_links.clear()
         if iv == 0:
             if link is None:
                 own[mid] = self.default_interval[mid]
@@ -867,7 +871,10 @@ class GimbalProtocol:
                 build: Callable[[], Any]) -> None:
         """Append stream `mid` for every schedule that is due: the common one (every link without its
         own interval) and each link's own."""
-        own = [name for name, ivs in self._link_interval.items() if name is not None and mid in ivs]
+        own = self._own_links.get(mid)
+        if own is None:
+            own = self._own_links[mid] = tuple(name for name, ivs in self._link_interval.items()
+                                               if name is not None and mid in ivs)
         msg = None
         for name in (None, *own):
             iv = self._link_interval[name][mid]
