@@ -147,15 +147,19 @@ def test_experiments_command_json(capsys):
 
 
 def test_experiments_command_table_and_plots(capsys, tmp_path):
-    assert cmd_experiments.main(["--seed", "2", "--duration", "5", "--out", str(tmp_path)]) == 0
-    cap = capsys.readouterr()
-    assert "Maximum" in cap.out and "Minimum" in cap.out and "RMSE" in cap.out
     try:
         import matplotlib  # noqa: F401
     except ImportError:
-        assert "plot" in cap.err  # tells the user which extra brings the plots
-    else:
-        assert len(list(tmp_path.glob("*.png"))) == 4
+        # without the plot extra, --out is refused before the work, naming the extra
+        assert cmd_experiments.main(["--seed", "2", "--duration", "5", "--out", str(tmp_path)]) == 2
+        cap = capsys.readouterr()
+        assert "mavgimbal[plot]" in cap.err and cap.out == ""
+        assert not list(tmp_path.iterdir())
+        return
+    assert cmd_experiments.main(["--seed", "2", "--duration", "5", "--out", str(tmp_path)]) == 0
+    cap = capsys.readouterr()
+    assert "Maximum" in cap.out and "Minimum" in cap.out and "RMSE" in cap.out
+    assert len(list(tmp_path.glob("*.png"))) == 4
 
 
 def test_argparse_registration():
@@ -201,6 +205,8 @@ def test_experiments_rejects_bad_arguments(args, expect):
 
 
 def test_experiments_rejects_unusable_out_before_the_work(tmp_path):
+    # the path is checked once the plot extra is there (without it, --out is refused for that first)
+    pytest.importorskip("matplotlib")
     existing = tmp_path / "a_file.txt"
     existing.write_text("keep me\n")
     r = run_cli("experiments", "--out", str(existing), timeout=60.0)
