@@ -39,9 +39,7 @@ from mavgimbal.estimation.kalman import TKJ_PARAMS  # noqa: E402
 from mavgimbal.replay_io import inclination_rmse_deg, load  # noqa: E402
 from sitl.experiments import EXPERIMENTS, experiment, generate_imu  # noqa: E402
 
-DEFAULT_BROAD = ROOT.parent / "shared" / "data" / "broad"
-if not DEFAULT_BROAD.exists():
-    DEFAULT_BROAD = Path("/work/shared/data/broad")
+DEFAULT_BROAD = ROOT.parent / "shared" / "data" / "broad"  # the recordings beside the clone; else --broad
 
 # The grids: few parameters, each with a physical meaning, the same values for every trial.
 GRIDS: dict[str, dict[str, list[Any]]] = {

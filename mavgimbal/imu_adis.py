@@ -1,8 +1,8 @@
 """ADIS16350/16355 register-level driver over a 16-bit-frame SPI bus.
 
-Everything here follows the Rev. B data sheet as summarised in `/work/shared/reference/adis16350.md`
-(cited below as "ref §x"); where the Linux kernel's adis16400 driver deviates from the data sheet
-(ref §6.5) we follow the data sheet.
+Everything here follows the Rev. B data sheet as summarised, each fact with its source, in
+`docs/adis16350_reference.md` (cited below as "ref §x"); where the Linux kernel's adis16400 driver
+deviates from the data sheet (ref §6.5) we follow the data sheet.
 
 Layers, lowest first:
 

@@ -1,6 +1,6 @@
 """A simulated ADIS16350/16355 that behaves like the part on its SPI bus.
 
-What it reproduces (ref = `/work/shared/reference/adis16350.md`):
+What it reproduces (ref = `docs/adis16350_reference.md`, the data sheet's facts with their sources):
 
 * 16-bit frames, SPI mode 3; read command in frame n answered in frame n + 1; either byte address
   of a register returns the whole register; byte-wise writes that leave the other byte alone; a frame

@@ -1,4 +1,4 @@
-"""Where each testable statement of ref §10 (`/work/shared/reference/adis16350.md`) is tested.
+"""Where each testable statement of ref §10 (`docs/adis16350_reference.md`) is tested.
 
 Every statement 1–40 applies and has at least one test; none is left out as not applicable. Notes on
 scope, kept here so they are not lost:
