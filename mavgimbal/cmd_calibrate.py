@@ -76,18 +76,15 @@ def run(args: argparse.Namespace) -> int:
         closers.append(sim.close)
         app, runner = sim.app, LockstepRunner(sim)
     else:
-        from mavgimbal.clock import MonotonicClock
-        from mavgimbal.hardware import HardwareMissing, open_hardware_app
+        from mavgimbal.hardware import HardwareMissing
         from mavgimbal.tuning import HardwareRunner
 
-        clock = MonotonicClock()
         try:
-            app = open_hardware_app(cfg, clock)
+            app, runner = HardwareRunner.open(cfg)
         except HardwareMissing as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
         closers.append(app.close)
-        runner = HardwareRunner(app, clock, 1.0 / cfg["imu"]["sample_rate_hz"])
     tty = sys.stderr.isatty() and not args.json
 
     def say(text: str) -> None:

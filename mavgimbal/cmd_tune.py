@@ -102,17 +102,14 @@ def run(args: argparse.Namespace) -> int:
             closers.append(sim.close)
             app, runner = sim.app, LockstepRunner(sim)
         else:
-            from mavgimbal.clock import MonotonicClock
-            from mavgimbal.hardware import HardwareMissing, open_hardware_app
+            from mavgimbal.hardware import HardwareMissing
 
-            clock = MonotonicClock()
             try:
-                app = open_hardware_app(cfg, clock)
+                app, runner = tuning.HardwareRunner.open(cfg)
             except HardwareMissing as exc:
                 print(f"error: {exc}", file=sys.stderr)
                 return 1
             closers.append(app.close)
-            runner = tuning.HardwareRunner(app, clock, 1.0 / cfg["imu"]["sample_rate_hz"])
         if not args.json:
             print(f"tuning: keep the vehicle still; each axis moves ±{args.amplitude:g}° for about 4 s",
                   file=sys.stderr)

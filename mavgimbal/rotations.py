@@ -97,6 +97,24 @@ def quat_mul(a: Quat, b: Quat) -> Quat:
             aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
 
 
+def quat_integrate(q: Quat, wx: float, wy: float, wz: float, dt: float) -> Quat:
+    """`q` turned by the body rate (wx, wy, wz) rad/s held for `dt` s, renormalised: the strapdown
+    step, exact for a constant rate over the interval (q ⊗ exp(½ ω dt))."""
+    w2 = wx * wx + wy * wy + wz * wz
+    if w2 <= 1e-24:
+        return q
+    qw, qx, qy, qz = q
+    wn = math.sqrt(w2)
+    h = 0.5 * wn * dt
+    c = math.cos(h)
+    s = math.sin(h) / wn
+    sx, sy, sz = s * wx, s * wy, s * wz
+    qw, qx, qy, qz = (qw * c - qx * sx - qy * sy - qz * sz, qw * sx + qx * c + qy * sz - qz * sy,
+                      qw * sy - qx * sz + qy * c + qz * sx, qw * sz + qx * sy - qy * sx + qz * c)
+    n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return (qw * n, qx * n, qy * n, qz * n)
+
+
 def quat_to_matrix(q: Quat) -> Mat3:
     w, x, y, z = q
     return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),

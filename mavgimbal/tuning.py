@@ -439,6 +439,17 @@ class HardwareRunner:
     def __init__(self, app: Any, clock: Any, period_s: float) -> None:
         self.app, self.clock, self.period_s = app, clock, period_s
 
+    @classmethod
+    def open(cls, cfg: dict[str, Any]) -> tuple[Any, HardwareRunner]:
+        """The app on the configured hardware (wall-clock time) and its runner, for `tune` and
+        `calibrate`; raises `hardware.HardwareMissing` naming what is absent."""
+        from mavgimbal.clock import MonotonicClock
+        from mavgimbal.hardware import open_hardware_app
+
+        clock = MonotonicClock()
+        app = open_hardware_app(cfg, clock)
+        return app, cls(app, clock, 1.0 / cfg["imu"]["sample_rate_hz"])
+
     def run_until(self, done: Any, timeout_s: float) -> None:
         from mavgimbal.hardware import run_loop
 

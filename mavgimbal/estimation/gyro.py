@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -14,6 +13,7 @@ from mavgimbal.estimation.common import (
     finite3,
     quat_to_pitch_roll,
 )
+from mavgimbal.rotations import quat_integrate
 from mavgimbal.schema import Key, Section, validate
 
 CONFIG: Section = {
@@ -83,18 +83,7 @@ class GyroEstimator(EstimatorBase):
             dt = self._dt_max
         wx, wy, wz = gyr
         self.rate_rad_s = gyr
-        w2 = wx * wx + wy * wy + wz * wz
-        if w2 > 1e-24:
-            qw, qx, qy, qz = self.q
-            wn = math.sqrt(w2)
-            h = 0.5 * wn * dt
-            c = math.cos(h)
-            s = math.sin(h) / wn
-            sx, sy, sz = s * wx, s * wy, s * wz
-            qw, qx, qy, qz = (qw * c - qx * sx - qy * sy - qz * sz, qw * sx + qx * c + qy * sz - qz * sy,
-                              qw * sy - qx * sz + qy * c + qz * sx, qw * sz + qx * sy - qy * sx + qz * c)
-            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            self.q = (qw * n, qx * n, qy * n, qz * n)
+        self.q = quat_integrate(self.q, wx, wy, wz, dt)
 
     def diagnostics(self) -> dict[str, Any]:
         return {"estimator": "gyro", "accepted": False, "reason": "gyro_only", "bias_rad_s": self.bias_rad_s,

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from mavgimbal.estimation.common import DEG, EstimatorBase, G, quat_to_pitch_roll
+from mavgimbal.rotations import quat_integrate
 from mavgimbal.schema import Key, Section, validate
 
 CONFIG: Section = {
@@ -373,17 +374,7 @@ class TiltEstimator(EstimatorBase):
         wx, wy, wz = gx - self.bx, gy - self.by, gz - self.bz
         self.rate_rad_s = (wx, wy, wz)
         w2 = wx * wx + wy * wy + wz * wz
-        if w2 > 1e-24:
-            qw, qx, qy, qz = self.qg
-            wn = math.sqrt(w2)
-            h = 0.5 * wn * dt
-            c = math.cos(h)
-            s = math.sin(h) / wn
-            sx, sy, sz = s * wx, s * wy, s * wz
-            qw, qx, qy, qz = (qw * c - qx * sx - qy * sy - qz * sz, qw * sx + qx * c + qy * sz - qz * sy,
-                              qw * sy - qx * sz + qy * c + qz * sx, qw * sz + qx * sy - qy * sx + qz * c)
-            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            self.qg = (qw * n, qx * n, qy * n, qz * n)
+        self.qg = quat_integrate(self.qg, wx, wy, wz, dt)
         return w2
 
     def _to_inertial(self, ax: float, ay: float, az: float) -> tuple[float, float, float]:
