@@ -8,6 +8,10 @@ seconds / process CPU seconds (the latter less sensitive to other load on the ma
 one run (target: >= 20x on a 2-core machine), and the time per control cycle. ``--motors ideal``
 replaces the backend and its line by the plant's ideal drivers (the loop as it was before the backends
 had twins); ``--motors both`` runs the two alternately, so their ratio is measured under the same load.
+``--against REV`` also runs the scenario with the tree of git revision REV (exported to a temporary
+directory, removed afterwards), alternating with this tree, and prints current / REV speed ratios
+measured in this one run: a before/after comparison that does not depend on how busy the machine was
+at another time. Every run is a fresh interpreter; the clocks run around the run, not the start-up.
 
 Estimators (``--estimators``): every estimator of the registry (``--only`` to choose) in the closed loop
 on the paper's experiments 1-4 and a pitch sway (``--sway pitch:5:1``: 5° at 1 Hz) over seeds 1-10:
@@ -16,20 +20,29 @@ beats gyro-only on. Targets: experiments 3 and 4 with the default estimator, mea
 RMS <= 1°, below gyro-only on every seed.
 
     python bench/bench_closed_loop.py [--scenario NAME] [--duration S] [--repeat N] [--motors wire|ideal|both]
+                                      [--against REV]
     python bench/bench_closed_loop.py --estimators [--seeds 1 ... 10] [--only NAME ...] [--jobs 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
+import os
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
+from collections.abc import Iterator
 from multiprocessing import Pool
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 from mavgimbal.config import default_config  # noqa: E402
 from mavgimbal.estimation import DEFAULT, ESTIMATORS  # noqa: E402
@@ -40,44 +53,100 @@ SWAY = ("pitch", 5.0, 1.0)
 SCENARIOS = (*EXPERIMENTS, "sway-pitch-5-1")
 
 
+# One lockstep run in a fresh interpreter, in the tree that is its working directory: the same code
+# measures this tree and a reference revision (whose SimOptions may predate the `motors` option: it then
+# runs its own motor path). The clocks run around `run()` only, not the start-up. Prints one JSON line.
+_RUN_ONE = r"""
+import dataclasses, json, sys, time
+sys.path.insert(0, ".")
+from sitl.simulation import SimOptions, Simulation
+a = json.loads(sys.argv[1])
+kw = {"scenario": a["scenario"], "duration_s": a["duration"], "seed": a["seed"]}
+has_motors = "motors" in {f.name for f in dataclasses.fields(SimOptions)}
+if has_motors:
+    kw["motors"] = a["motors"]
+sim = Simulation(SimOptions(**kw))
+cpu0 = time.process_time()
+s = sim.run()
+cpu_s = time.process_time() - cpu0
+print(json.dumps({"simulated_s": s["simulated_s"], "wall_s": s["wall_s"], "cpu_s": cpu_s, "cycles": s["cycles"],
+                  "scenario": s["scenario"], "los_error_deg": s["los_error_deg"],
+                  "motors": a["motors"] if has_motors else None}))
+"""
+
+
+def run_one(tree: Path, args: argparse.Namespace, motors: str) -> dict[str, Any]:
+    """One run of the scenario by the tree at `tree`, in its own interpreter."""
+    job = json.dumps({"scenario": args.scenario, "duration": args.duration, "seed": args.seed, "motors": motors})
+    out = subprocess.run([sys.executable, "-c", _RUN_ONE, job], cwd=tree, capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(tree)}, check=False)
+    if out.returncode != 0:
+        raise SystemExit(f"the run in {tree} failed:\n{out.stderr}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@contextlib.contextmanager
+def checkout(rev: str) -> Iterator[Path]:
+    """The tree of `rev` (of this repository) in a temporary directory, removed afterwards."""
+    with tempfile.TemporaryDirectory(prefix="bench-against-") as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev], capture_output=True,
+                                 check=False)
+        if archive.returncode != 0:
+            raise SystemExit(f"--against {rev}: {archive.stderr.decode(errors='replace').strip()}")
+        with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
+            tar.extractall(tmp, filter="data")
+        yield Path(tmp)
+
+
+def _median(xs: list[float]) -> float:
+    return sorted(xs)[len(xs) // 2]
+
+
 def speed(args: argparse.Namespace) -> None:
     kinds = ("wire", "ideal") if args.motors == "both" else (args.motors,)
-    speeds: dict[str, list[float]] = {k: [] for k in kinds}
-    cpu_speeds: dict[str, list[float]] = {k: [] for k in kinds}
-    last: dict[str, tuple[dict[str, Any], float]] = {}
-    for _ in range(args.repeat):
-        for kind in kinds:
-            cpu0 = time.process_time()
-            summary = Simulation(SimOptions(scenario=args.scenario, duration_s=args.duration, seed=args.seed,
-                                            motors=kind)).run()
-            cpu_s = time.process_time() - cpu0
-            cpu_speeds[kind].append(summary["simulated_s"] / cpu_s)
-            speeds[kind].append(summary["speedup"])
-            last[kind] = (summary, cpu_s)
-    for kind in kinds:
-        summary, cpu_s = last[kind]
-        wall, cpu = speeds[kind], cpu_speeds[kind]
-        print(f"motors {kind}:")
-        print(f"  runs (wall): {', '.join(f'{s:.1f}x' for s in wall)}; best {max(wall):.1f}x, median "
-              f"{sorted(wall)[len(wall) // 2]:.1f}x (the last run is detailed below)")
+    with contextlib.ExitStack() as stack:
+        trees = {"current": ROOT}
+        if args.against:
+            trees[args.against] = stack.enter_context(checkout(args.against))
+        runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
+        for _ in range(args.repeat):  # the trees and motor paths alternate, so they share the machine's load
+            for name, tree in trees.items():
+                for kind in kinds:
+                    r = run_one(tree, args, kind)
+                    runs.setdefault((name, kind if r["motors"] is not None else "own"), []).append(r)
+                    if r["motors"] is None:
+                        break  # a tree without the `motors` option has one motor path
+    cpu_speed: dict[tuple[str, str], float] = {}
+    wall_speed: dict[tuple[str, str], float] = {}
+    for (name, kind), rs in runs.items():
+        cpu = [r["simulated_s"] / r["cpu_s"] for r in rs]
+        wall = [r["simulated_s"] / r["wall_s"] for r in rs]
+        cpu_speed[name, kind], wall_speed[name, kind] = _median(cpu), _median(wall)
+        last = rs[-1]
+        label = {"wire": "the configured backend on its simulated line", "ideal": "the plant's ideal drivers",
+                 "own": "its only motor path (it has no `motors` option)"}[kind]
+        print(f"{name} tree, motors {kind} ({label}):")
         print(f"  runs (process CPU time, less sensitive to other load): {', '.join(f'{s:.1f}x' for s in cpu)}; "
-              f"best {max(cpu):.1f}x, median {sorted(cpu)[len(cpu) // 2]:.1f}x")
-        cycles = summary["cycles"]
-        us_wall = summary["wall_s"] / cycles * 1e6
-        us_cpu = cpu_s / cycles * 1e6
-        print(f"  scenario {summary['scenario']}: {summary['simulated_s']:.1f} simulated s in "
-              f"{summary['wall_s']:.2f} wall s, {cpu_s:.2f} CPU s")
-        print(f"  speed: {summary['speedup']:.1f}x real time wall, {summary['simulated_s'] / cpu_s:.1f}x CPU "
-              "(target >= 20x)")
-        print(f"  per control cycle (world + app): {us_wall:.1f} us wall, {us_cpu:.1f} us CPU = "
-              f"{us_cpu / (SAMPLE_PERIOD_S * 1e6):.1%} of the {SAMPLE_PERIOD_S * 1e3:.4f} ms sample period, "
-              f"{cycles} cycles")
-        los = summary["los_error_deg"]
+              f"median {_median(cpu):.1f}x (target >= 20x)")
+        print(f"  runs (wall): {', '.join(f'{s:.1f}x' for s in wall)}; median {_median(wall):.1f}x")
+        cycles = last["cycles"]
+        us_cpu = _median([r["cpu_s"] for r in rs]) / cycles * 1e6
+        print(f"  scenario {last['scenario']}: {last['simulated_s']:.1f} simulated s, {cycles} cycles; per control "
+              f"cycle (world + app, median): {us_cpu:.1f} us CPU = {us_cpu / (SAMPLE_PERIOD_S * 1e6):.1%} of the "
+              f"{SAMPLE_PERIOD_S * 1e3:.4f} ms sample period")
+        los = last["los_error_deg"]
         print(f"  LOS error: pitch RMS {los['pitch']['rms']:.3f}° max {los['pitch']['max']:.3f}°, "
               f"heading RMS {los['heading']['rms']:.3f}° max {los['heading']['max']:.3f}°")
+    print("ratios of the medians, measured in this one run (CPU; wall in brackets):")
     if len(kinds) == 2:
-        ratio = sorted(cpu_speeds["ideal"])[args.repeat // 2] / sorted(cpu_speeds["wire"])[args.repeat // 2]
-        print(f"the motor line and its twin cost: ideal / wire CPU speed (medians) = {ratio:.2f}")
+        print(f"  current ideal / current wire = {cpu_speed['current', 'ideal'] / cpu_speed['current', 'wire']:.3f} "
+              f"({wall_speed['current', 'ideal'] / wall_speed['current', 'wire']:.3f}): the cost of the motor line "
+              "and its twin")
+    if args.against:
+        for kind in kinds:
+            ref = (args.against, kind) if (args.against, kind) in cpu_speed else (args.against, "own")
+            print(f"  current {kind} / {args.against} {ref[1]} = {cpu_speed['current', kind] / cpu_speed[ref]:.3f} "
+                  f"({wall_speed['current', kind] / wall_speed[ref]:.3f})")
 
 
 def closed_loop_job(job: tuple[str, str, int, float] | tuple[str, str, int, float, dict[str, Any]],
@@ -161,6 +230,9 @@ def main() -> int:
     parser.add_argument("--motors", choices=("wire", "ideal", "both"), default="wire",
                         help="speed: the configured backend over its simulated line, the plant's ideal drivers, "
                              "or both alternately")
+    parser.add_argument("--against", metavar="REV",
+                        help="speed: also run the scenario with the tree of git revision REV (e.g. a commit before "
+                             "a change), alternately with this one, and print the ratios")
     parser.add_argument("--estimators", action="store_true", help="the estimator comparison instead of speed")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(1, 11)))
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
