@@ -284,6 +284,10 @@ class GimbalProtocol:
         # per stream id, the links with an interval of their own (rebuilt when SET_MESSAGE_INTERVAL
         # changes one): the status streams are scheduled on every control cycle
         self._own_links: dict[int, tuple[str, ...]] = {}
+        # nothing is due before this while the setpoint is `_streamed_sp` (the manager status is also sent
+        # when its flags change): `tick` is called every control cycle, the streams run at <= 50 Hz
+        self._quiet_until_s = -math.inf
+        self._streamed_sp: GimbalSetpoint | None = None
         self._cmd_link: str | None = None  # the link of the command being handled
         self._last_281_flags: int | None = None
         self._last_state: GimbalState | None = None
@@ -331,6 +335,7 @@ class GimbalProtocol:
         rates = {ID_DEVICE_ATTITUDE_STATUS: self.cfg["status_rate_hz"],
                  ID_MANAGER_STATUS: self.cfg["manager_status_rate_hz"]}
         common = self._link_interval[None]
+        self._quiet_until_s = -math.inf
         for mid in self.default_interval:
             iv = int(round(1e6 / rates[mid]))
             if common[mid] == self.default_interval[mid]:
@@ -544,6 +549,7 @@ class GimbalProtocol:
         link = self._cmd_link
         own = self._link_interval.setdefault(link, {})
         self._own_links.clear()
+        self._quiet_until_s = -math.inf
         if iv == 0:
             if link is None:
                 own[mid] = self.default_interval[mid]
@@ -858,24 +864,32 @@ class GimbalProtocol:
                 self._heading_known = state.vehicle_heading_rad is not None
         if self._roi is not None and now_s >= self._next_roi_update:
             self._update_roi(now_s)
+        if now_s < self._quiet_until_s and state is not None and self._sp is self._streamed_sp:
+            return out
+        quiet = math.inf
         if self.is_manager:
             flags = self._manager_flags()
             changed = flags != self._last_281_flags
-            self._stream(out, ID_MANAGER_STATUS, now_s, changed, lambda: self.manager_status(now_s))
+            quiet = self._stream(out, ID_MANAGER_STATUS, now_s, changed, lambda: self.manager_status(now_s))
         if state is not None:
-            self._stream(out, ID_DEVICE_ATTITUDE_STATUS, now_s, False,
-                         lambda: self.attitude_status(state, now_s))
+            quiet = min(quiet, self._stream(out, ID_DEVICE_ATTITUDE_STATUS, now_s, False,
+                                            lambda: self.attitude_status(state, now_s)))
+        else:
+            quiet = -math.inf  # the attitude stream starts with the first state
+        self._quiet_until_s = quiet
+        self._streamed_sp = self._sp
         return out
 
     def _stream(self, out: list[Outgoing], mid: int, now_s: float, force: bool,
-                build: Callable[[], Any]) -> None:
+                build: Callable[[], Any]) -> float:
         """Append stream `mid` for every schedule that is due: the common one (every link without its
-        own interval) and each link's own."""
+        own interval) and each link's own. Returns the earliest time one of them is due next."""
         own = self._own_links.get(mid)
         if own is None:
             own = self._own_links[mid] = tuple(name for name, ivs in self._link_interval.items()
                                                if name is not None and mid in ivs)
         msg = None
+        nxt = math.inf
         for name in (None, *own):
             iv = self._link_interval[name][mid]
             key = (name, mid)
@@ -884,7 +898,10 @@ class GimbalProtocol:
                 if msg is None:
                     msg = build()
                 out.append(Outgoing(msg, name, frozenset(own)) if name is None else Outgoing(msg, name))
-                self._due[key] = self._next_due(d, now_s, iv)
+                d = self._due[key] = self._next_due(d, now_s, iv)
+            if iv > 0 and d is not None and d < nxt:
+                nxt = d
+        return nxt
 
     @staticmethod
     def _next_due(d: float | None, now: float, iv_us: int) -> float:

@@ -53,6 +53,7 @@ class SimulatedAutopilot:
         self.traffic = AutopilotTraffic("generic", home=(lat, lon, amsl - rel))
         self._forwarding = ForwardingEncoder()
         self._started_s = boot_s
+        self._next_any_s = boot_s  # the earliest of the streams' and the heartbeat's next times
 
     def _poll(self, now_s: float) -> None:
         data = self.transport.read()
@@ -68,6 +69,7 @@ class SimulatedAutopilot:
                     interval_us = msg.param2
                     self.intervals_s[msg_id] = math.inf if interval_us < 0 else max(interval_us * 1e-6, 0.005)
                     self._next_s[msg_id] = now_s
+                    self._next_any_s = now_s
                     result = mavlink.MAV_RESULT_ACCEPTED
                 else:
                     result = mavlink.MAV_RESULT_DENIED
@@ -92,6 +94,8 @@ class SimulatedAutopilot:
                 self.transport.write(self._forwarding.frame(item))
             else:
                 self.mav.send(item)
+        if now_s < self._next_any_s:  # no stream due (most simulation steps: 50 Hz streams at 819.2 Hz)
+            return
         since_boot_s = (now_s - self.boot_s) * self.clock_rate
         boot_ms = int(since_boot_s * 1000)
         if now_s >= self._next_heartbeat_s:
@@ -120,3 +124,4 @@ class SimulatedAutopilot:
                                                                             truth.yaw_rad)),
                 0, NAN, NAN, NAN, 0, NAN,
                 mavlink.ESTIMATOR_ATTITUDE, mavlink.MAV_LANDED_STATE_IN_AIR, yaw_rate if yaw_rate else 1e-5)
+        self._next_any_s = min(self._next_heartbeat_s, *self._next_s.values())

@@ -119,39 +119,34 @@ class TwinAxis:
     # JointDriver
     def joint_rate(self, rate_rad_s: float, angle_rad: float, inertia_kg_m2: float, other_accel_rad_s2: float,
                    dt_s: float) -> float:
-        new = self._joint_rate(rate_rad_s, angle_rad, inertia_kg_m2, other_accel_rad_s2, dt_s)
-        # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`)
-        c = self.c
-        d = c.encoder_direction
-        self.pos_estimate = round((c.encoder_offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * c.cpr) / c.cpr
-        self.vel_estimate = d * new / TWO_PI
-        return new
-
-    def _joint_rate(self, rate_rad_s: float, angle_rad: float, inertia_kg_m2: float, other_accel_rad_s2: float,
-                    dt_s: float) -> float:
         c = self.c
         d = c.encoder_direction
         if self.current_state != CLOSED_LOOP:
             self.torque_nm = 0.0
-            return rate_rad_s + dt_s * other_accel_rad_s2
-        t_max = c.current_lim * c.torque_constant
-        if self.control_mode == 1:  # torque control
+            new = rate_rad_s + dt_s * other_accel_rad_s2
+        elif self.control_mode == 1:  # torque control
+            t_max = c.current_lim * c.torque_constant
             self.torque_nm = max(-t_max, min(t_max, self.input_torque))
-            return rate_rad_s + dt_s * (d * self.torque_nm / inertia_kg_m2 + other_accel_rad_s2)
-        lim = c.vel_limit
-        target = d * TWO_PI * (lim if self.input_vel > lim else -lim if self.input_vel < -lim else self.input_vel)
-        kp = c.vel_gain / TWO_PI  # Nm per rad/s
-        k = kp / inertia_kg_m2
-        integ = self.integrator_nm
-        new = (rate_rad_s + dt_s * (k * target + integ / inertia_kg_m2 + other_accel_rad_s2)) / (1.0 + dt_s * k)
-        torque = kp * (target - new) + integ
-        if torque > t_max or torque < -t_max:
-            torque = math.copysign(t_max, torque)
-            new = rate_rad_s + dt_s * (torque / inertia_kg_m2 + other_accel_rad_s2)
-            self.integrator_nm = integ * 0.99  # 0.5.x: the integrator decays while the torque saturates
+            new = rate_rad_s + dt_s * (d * self.torque_nm / inertia_kg_m2 + other_accel_rad_s2)
         else:
-            self.integrator_nm = integ + c.vel_integrator_gain / TWO_PI * (target - new) * dt_s
-        self.torque_nm = torque
+            t_max = c.current_lim * c.torque_constant
+            lim = c.vel_limit
+            target = d * TWO_PI * (lim if self.input_vel > lim else -lim if self.input_vel < -lim else self.input_vel)
+            kp = c.vel_gain / TWO_PI  # Nm per rad/s
+            k = kp / inertia_kg_m2
+            integ = self.integrator_nm
+            new = (rate_rad_s + dt_s * (k * target + integ / inertia_kg_m2 + other_accel_rad_s2)) / (1.0 + dt_s * k)
+            torque = kp * (target - new) + integ
+            if torque > t_max or torque < -t_max:
+                torque = math.copysign(t_max, torque)
+                new = rate_rad_s + dt_s * (torque / inertia_kg_m2 + other_accel_rad_s2)
+                self.integrator_nm = integ * 0.99  # 0.5.x: the integrator decays while the torque saturates
+            else:
+                self.integrator_nm = integ + c.vel_integrator_gain / TWO_PI * (target - new) * dt_s
+            self.torque_nm = torque
+        # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`)
+        self.pos_estimate = round((c.encoder_offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * c.cpr) / c.cpr
+        self.vel_estimate = d * new / TWO_PI
         return new
 
 
@@ -249,7 +244,8 @@ class SimulatedOdrive:
                             pass
                         self._out.clear()
         for a in self.axes:
-            if a.enable_watchdog:  # (checked here first: this runs every simulation step)
+            # (the expiry tested here first: this runs every simulation step)
+            if a.enable_watchdog and now_s - a.last_feed_s > a.watchdog_timeout:
                 a.check_watchdog(now_s)
 
     def _parse(self, data: bytes) -> None:

@@ -94,6 +94,7 @@ class AutopilotTraffic:
                       "gcs_request": 1.0}
         self._gcs_requests_left = 3
         self.sent: dict[str, int] = {}
+        self._quiet_until_s = -1.0  # nothing falls due before this (`_next_due_s`): ticks before it are free
 
     def _due(self, key: str, now_s: float, period_s: float) -> bool:
         if now_s < self._next[key]:
@@ -110,7 +111,31 @@ class AutopilotTraffic:
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> Any:
         return mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
 
+    def _next_due_s(self) -> float:
+        """The earliest time at which `tick` has something to send (the conditions `tick` checks)."""
+        nxt = self._next
+        times = [nxt["gcs_heartbeat"]]
+        if self._texts:
+            times.append(self._texts[0][0])
+        if self._params:
+            times.append(self._params[0][0])
+        if self.flavour != "px4":
+            times += (nxt["timesync"], nxt["runtime"])
+            if not self._origin_sent:
+                times.append(ORIGIN_S)
+            if self.prearm_failure is not None:
+                times.append(nxt["prearm"])
+        if self.flavour == "generic":
+            times.append(nxt["sys_status"])
+        if self.flavour == "px4":
+            times.append(nxt["mission_current"])
+        if self._gcs_requests_left:
+            times.append(nxt["gcs_request"])
+        return min(times)
+
     def tick(self, now_s: float) -> list[Any]:
+        if now_s < self._quiet_until_s:  # it runs every simulation step; most have nothing due
+            return []
         out: list[Any] = []
         while self._texts and now_s >= self._texts[0][0]:
             _, severity, text = self._texts.pop(0)
@@ -154,6 +179,7 @@ class AutopilotTraffic:
             out.append(Forwarded(mavlink.MAVLink_command_long_message(
                 0, 0, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, float(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
                 0, 0, 0, 0, 0, 0), *GCS_ID))
+        self._quiet_until_s = self._next_due_s()
         return self._count(out)
 
 
