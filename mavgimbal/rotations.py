@@ -122,6 +122,10 @@ def quat_to_matrix(q: Quat) -> Mat3:
             (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
+_PI = math.pi  # (module constants: wrap_pi runs several times per control cycle)
+_TWO_PI = 2.0 * math.pi
+
+
 def wrap_pi(a: float) -> float:
     """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    return (a + _PI) % _TWO_PI - _PI

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 GRAVITY_M_S2 = 9.80665
 
@@ -37,9 +38,10 @@ class GimbalDeviceError(enum.IntFlag):
 # ---------------------------------------------------------------- sensor -> estimator
 
 
-@dataclass(frozen=True, slots=True)
-class ImuSample:
-    """One fresh, validated sample set of the pitch-frame IMU, in the IMU's FRD axes."""
+class ImuSample(NamedTuple):
+    """One fresh, validated sample set of the pitch-frame IMU, in the IMU's FRD axes (immutable; a
+    NamedTuple, as one is made every IMU sample and it is built several times faster than a frozen
+    dataclass)."""
 
     t_s: float
     gyro_rad_s: tuple[float, float, float]

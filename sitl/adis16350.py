@@ -393,7 +393,7 @@ class SimulatedAdis16350:
         if supply_v is not None and supply_v != self.supply_v:
             self.supply_v = float(supply_v)
             self._derive_inputs()
-        self._set_inputs()
+        self._set_clean_inputs()  # (the slow inputs only change through their setters, each refreshes them)
 
     def set_supply_v(self, supply_v: float) -> None:
         self._catch_up()
@@ -580,16 +580,20 @@ class SimulatedAdis16350:
 
     def _set_inputs(self) -> None:
         """The noise-free part of every channel's input, in output units before the FIR."""
-        gg, ag = self._gyro_gain, self._accel_gain
-        gb, ab = self._gyro_bias_dps, self._accel_bias_g
-        r, f = self._rate_dps, self._force_g
-        self._x_clean = [r[0] * gg + gb[0], r[1] * gg + gb[1], r[2] * gg + gb[2],
-                         f[0] * ag + ab[0], f[1] * ag + ab[1], f[2] * ag + ab[2]]
+        self._set_clean_inputs()
         slow = [self.temperature_c, self.temperature_c, self.temperature_c, self.supply_v,
                 min(max(self.aux_input_v, 0.0), 2.5)]
         if slow != self._x_slow:
             self._x_slow = slow
             self._slow_settle = 2 * self._taps
+
+    def _set_clean_inputs(self) -> None:
+        """The motion channels' part of `_set_inputs`."""
+        gg, ag = self._gyro_gain, self._accel_gain
+        gb, ab = self._gyro_bias_dps, self._accel_bias_g
+        r, f = self._rate_dps, self._force_g
+        self._x_clean = [r[0] * gg + gb[0], r[1] * gg + gb[1], r[2] * gg + gb[2],
+                         f[0] * ag + ab[0], f[1] * ag + ab[1], f[2] * ag + ab[2]]
 
     def _check_timing(self) -> None:
         """Is the bus configuration legal for the part's present mode (ref §2.1)?"""

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 
-@dataclass(frozen=True, slots=True)
-class CarrierTruth:
+class CarrierTruth(NamedTuple):
+    """The carrier's true motion at `t_s` (immutable; a NamedTuple, as it is made every simulation step and
+    a NamedTuple is built several times faster than a frozen dataclass)."""
+
     t_s: float
     roll_rad: float
     pitch_rad: float

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from mavgimbal.motors import MotorCommand, MotorState
 from mavgimbal.rotations import Mat3, Vec3
@@ -69,9 +69,9 @@ class JointDriver(Protocol):
                    dt_s: float) -> float: ...
 
 
-@dataclass(frozen=True, slots=True)
-class PlantTruth:
-    """What the plant produces each step: the IMU's true inputs and the camera's true attitude."""
+class PlantTruth(NamedTuple):
+    """What the plant produces each step: the IMU's true inputs and the camera's true attitude (immutable;
+    a NamedTuple, built several times faster than a frozen dataclass)."""
 
     imu_rate_rad_s: Vec3  # pitch-frame inertial rate, pitch-frame axes
     imu_specific_force_m_s2: Vec3  # at the IMU, pitch-frame axes

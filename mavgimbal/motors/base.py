@@ -16,8 +16,7 @@ This module imports nothing of the backends: they import it.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from mavgimbal.types import GimbalDeviceError
 
@@ -29,8 +28,10 @@ class MotorState(enum.Enum):
     DRIVE = "drive"  # follow the commanded joint rates
 
 
-@dataclass(frozen=True, slots=True)
-class MotorCommand:
+class MotorCommand(NamedTuple):
+    """What the motors are told each control cycle (immutable; a NamedTuple, built several times faster
+    than a frozen dataclass)."""
+
     state: MotorState
     pitch_joint_rate_rad_s: float = 0.0
     yaw_joint_rate_rad_s: float = 0.0
