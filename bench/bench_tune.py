@@ -39,8 +39,7 @@ def main() -> None:
         finally:
             sim.close()
         assert report.design is not None
-        tuned = {**cfg, "stabilizer": {**cfg["stabilizer"], **report.design.gains.as_config()}}
-        g = report.design.gains
+        tuned = {**cfg, "stabilizer": {**cfg["stabilizer"], **tuning.gains_config(report.design.gains)}}
         for axis in ("pitch", "yaw"):
             d, t = report.current_margins[axis], report.design.per_axis[axis]
             iso_d = measured_isolation_db(cfg, plant, axis, seed=args.seed)
@@ -49,8 +48,8 @@ def main() -> None:
                   f"{d.phase_margin_deg:5.1f}° {d.gain_margin_db:5.1f} dB{'' if d.stable else ' UNST'} | "
                   f"{t.phase_margin_deg:5.1f}° {t.gain_margin_db:5.1f} dB      | "
                   f"{iso_d:7.1f} dB {iso_t:7.1f} dB {iso_t - iso_d:+5.1f} dB")
-        print(f"                   tuned gains: angle {g.angle_gain_per_s:.2f}/s, rate P {g.rate_p_gain:.3f}, "
-              f"rate I {g.rate_i_gain_per_s:.1f}/s")
+        for axis, g in report.design.gains.items():
+            print(f"                   tuned {axis:5s} gains: {g.describe()}")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""`mavgimbal tune`: identify both axes and set the stabilizer's gains with stated margins (core: tuning.py)."""
+"""`mavgimbal tune`: identify both axes and set each axis' stabilizer gains with stated margins (core: tuning.py)."""
 
 from __future__ import annotations
 
@@ -64,18 +64,24 @@ def write_gains(path: str | Path, cfg: dict[str, Any], gains: dict[str, float]) 
     import yaml
 
     from mavgimbal.params import dump_stored, read_stored, write_atomic
+    from mavgimbal.stabilizer import GAIN_KEYS
+
+    def merged(section: Any) -> dict[str, Any]:
+        # the shared gain keys of earlier files would conflict with the per-axis ones written: dropped
+        old = {k: v for k, v in (section or {}).items() if k not in GAIN_KEYS}
+        return {**old, **gains}
 
     p = Path(path)
     data = yaml.safe_load(p.read_text(encoding="utf-8")) if p.exists() else None
     data = data if isinstance(data, dict) else {}
-    data["stabilizer"] = {**(data.get("stabilizer") or {}), **gains}
+    data["stabilizer"] = merged(data.get("stabilizer"))
     write_atomic(p, yaml.safe_dump(data, default_flow_style=False, sort_keys=False))
     written = [str(p)]
     stored = cfg.get("params", {}).get("file")
     if stored and Path(stored).exists():
         doc = read_stored(stored)
-        if any(k in (doc.get("stabilizer") or {}) for k in gains):
-            doc["stabilizer"] = {**doc["stabilizer"], **gains}
+        if any(k in (doc.get("stabilizer") or {}) for k in (*gains, *GAIN_KEYS)):
+            doc["stabilizer"] = merged(doc["stabilizer"])
             write_atomic(stored, dump_stored(doc))
             written.append(str(stored))
     config.load(p)  # raises ConfigError if what was written would not load
@@ -127,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     written: list[str] = []
     if args.yes and report.design is not None:
         try:
-            written = write_gains(args.output or args.config, cfg, report.design.gains.as_config())
+            written = write_gains(args.output or args.config, cfg, tuning.gains_config(report.design.gains))
         except (OSError, ConfigError) as exc:
             print(f"error: gains not written: {exc}", file=sys.stderr)
             return 1

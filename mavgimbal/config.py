@@ -88,4 +88,6 @@ def load(path: str | Path | None) -> dict[str, Any]:
         raise ConfigError(moved)
     # the values stored over MAVLink (PARAM_SET + PREFLIGHT_STORAGE) override the file's; the control
     # gains the motor backend is stable with stand in for any the file leaves out
+    # gains are per axis; the shared keys of earlier files (stabilizer.rate_p_gain) set both axes
+    data = stabilizer.split_shared_gains(data)
     return validate(SCHEMA, motors.with_backend_gains(params.merge_stored(data, p)), validators=VALIDATORS)

@@ -78,9 +78,12 @@ NAME_LEN = 16  # PARAM_VALUE.param_id: 16 chars, NUL-terminated only when shorte
 # (parameter name, config section, key): the keys a user tunes while the gimbal runs. Keys that need a
 # restart (the estimator's kind, the IMU's set-up, link ids, the motor backend) are not parameters.
 PARAMETER_KEYS: tuple[tuple[str, str, str], ...] = (
-    ("GMB_ANG_P", "stabilizer", "angle_gain_per_s"),
-    ("GMB_RATE_P", "stabilizer", "rate_p_gain"),
-    ("GMB_RATE_I", "stabilizer", "rate_i_gain_per_s"),
+    ("GMB_PITCH_ANG_P", "stabilizer", "pitch_angle_gain_per_s"),
+    ("GMB_PITCH_RATE_P", "stabilizer", "pitch_rate_p_gain"),
+    ("GMB_PITCH_RATE_I", "stabilizer", "pitch_rate_i_gain_per_s"),
+    ("GMB_YAW_ANG_P", "stabilizer", "yaw_angle_gain_per_s"),
+    ("GMB_YAW_RATE_P", "stabilizer", "yaw_rate_p_gain"),
+    ("GMB_YAW_RATE_I", "stabilizer", "yaw_rate_i_gain_per_s"),
     ("GMB_RATE_IMAX", "stabilizer", "integrator_limit_dps"),
     ("GMB_MAX_RATE", "stabilizer", "max_rate_dps"),
     ("GMB_MAX_JRATE", "stabilizer", "max_joint_rate_dps"),
@@ -551,7 +554,7 @@ def read_stored(path: str | Path) -> dict[str, Any]:
     if data is None:
         return {}
     if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
-        raise ConfigError([f"{path}: expected sections of config keys (stabilizer: {{rate_p_gain: 0.8}})"])
+        raise ConfigError([f"{path}: expected sections of config keys (stabilizer: {{pitch_rate_p_gain: 0.8}})"])
     return data
 
 
@@ -573,7 +576,9 @@ def merge_stored(data: Any, config_path: str | Path) -> Any:
     data = {**data, "params": {**data["params"], "file": str(path)}}
     if not path.exists():
         return data
-    return _deep_merge(data, read_stored(path))
+    from mavgimbal.stabilizer import split_shared_gains  # a file stored before the gains were per axis
+
+    return _deep_merge(data, split_shared_gains(read_stored(path), f"{path}: stabilizer"))
 
 
 def _deep_merge(base: Any, over: Mapping[str, Any]) -> dict[str, Any]:

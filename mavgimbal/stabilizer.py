@@ -28,6 +28,10 @@ One `update` per IMU sample (819.2 Hz):
        with G the map from pitch-frame rates to joint rates of eq. 17–18 (θ̇ = v_y, ψ̇ = v_z / cos θp,
        singular band handled by `kinematics.inv_cos_limited`).
 
+   Each axis has its own gains (`pitch_angle_gain_per_s`, `pitch_rate_p_gain`, `pitch_rate_i_gain_per_s`
+   for the pitch angle and the pitch-frame y rate loop, `yaw_*` for yaw and z): the frames' inertias
+   differ, and `mavgimbal tune` identifies and tunes each axis on its own.
+
    The rate integrator is the loop's stiffness against the carrier's motion (an integral of a rate
    error is an inertial angle error); the angle loop on the drift-compensated angle removes what the
    gyro's bias would otherwise let drift. Anti-windup: the integrator stops while its axis is at a joint
@@ -65,11 +69,47 @@ SAMPLE_PERIOD_S = 1.0 / 819.2
 _RETRACT_DONE_RAD = math.radians(1.0)
 _GAP_S = 10.0 * SAMPLE_PERIOD_S  # a longer interval between samples is a gap in the data, not a period
 
+# The control gains, one set per axis (the axes carry different inertia; `mavgimbal tune` sets each on
+# its own identified plant): (key after the axis prefix, default, doc, max). The defaults are the ODrive's
+# (a velocity-controlled drive, hand-tuned on the simulated plant); the servo backends bring their own
+# (`motors.DEFAULT_GAINS`).
+_GAIN_KEYS: tuple[tuple[str, float, str, float], ...] = (
+    ("angle_gain_per_s", 10.0, "angle loop gain: rate reference per radian of angle error", 100.0),
+    ("rate_p_gain", 0.8, "rate loop proportional gain (joint rate per LOS rate error)", 20.0),
+    ("rate_i_gain_per_s", 200.0, "rate loop integral gain", 2000.0),
+)
+GAIN_KEYS: tuple[str, ...] = tuple(k for k, *_ in _GAIN_KEYS)
+AXES: tuple[str, str] = ("pitch", "yaw")
+
+
+def split_shared_gains(data: Any, where: str = "stabilizer") -> Any:
+    """Raw config data with the shared gain keys of earlier versions (``stabilizer.rate_p_gain`` for both
+    axes) put in the per-axis keys (``pitch_rate_p_gain`` and ``yaw_rate_p_gain``); a document that gives
+    both the shared and a per-axis key of one gain is refused (ConfigError naming both), since which one
+    is meant cannot be known."""
+    if not isinstance(data, dict) or not isinstance(data.get("stabilizer"), dict):
+        return data
+    stab = dict(data["stabilizer"])
+    problems = []
+    for key in GAIN_KEYS:
+        if key not in stab:
+            continue
+        both = [f"{axis}_{key}" for axis in AXES if f"{axis}_{key}" in stab]
+        if both:
+            problems.append(f"{where}.{key}: the shared key of both axes and {where}.{both[0]} are both set "
+                            f"(allowed: {where}.pitch_{key} and {where}.yaw_{key}, or {where}.{key} alone)")
+            continue
+        value = stab.pop(key)
+        for axis in AXES:
+            stab[f"{axis}_{key}"] = value
+    if problems:
+        raise ConfigError(problems)
+    return {**data, "stabilizer": stab}
+
+
 CONFIG: Section = {
-    "angle_gain_per_s": Key(10.0, "angle loop gain: rate reference per radian of angle error", float, min=0.0,
-                            max=100.0),
-    "rate_p_gain": Key(0.8, "rate loop proportional gain (joint rate per LOS rate error)", float, min=0.0, max=20.0),
-    "rate_i_gain_per_s": Key(200.0, "rate loop integral gain", float, min=0.0, max=2000.0),
+    **{f"{axis}_{key}": Key(default, f"{axis} {doc}", float, min=0.0, max=hi)
+       for axis in ("pitch", "yaw") for key, default, doc, hi in _GAIN_KEYS},
     "integrator_limit_dps": Key(400.0, "bound of the rate loop integrator", float, min=0.0, max=2000.0),
     "max_rate_dps": Key(120.0, "largest line-of-sight rate the angle loop may ask for (slews + corrections)",
                         float, min=1.0, max=1000.0),
@@ -112,9 +152,12 @@ def validate(section_cfg: dict[str, Any], full_cfg: dict[str, Any]) -> list[str]
 class StabilizerParams:
     """All of CONFIG (validated section as keyword arguments: ``StabilizerParams(**cfg['stabilizer'])``)."""
 
-    angle_gain_per_s: float = 10.0
-    rate_p_gain: float = 0.8
-    rate_i_gain_per_s: float = 200.0
+    pitch_angle_gain_per_s: float = 10.0
+    pitch_rate_p_gain: float = 0.8
+    pitch_rate_i_gain_per_s: float = 200.0
+    yaw_angle_gain_per_s: float = 10.0
+    yaw_rate_p_gain: float = 0.8
+    yaw_rate_i_gain_per_s: float = 200.0
     integrator_limit_dps: float = 400.0
     max_rate_dps: float = 120.0
     max_joint_rate_dps: float = 400.0
@@ -193,9 +236,9 @@ class Stabilizer:
             raise ConfigError([f"stabilizer.imu_lever_arm_m: expected 3 finite numbers, got {list(p.imu_lever_arm_m)} "
                                "(allowed: a list of 3 numbers)"])
         r = math.radians
-        self._ka = p.angle_gain_per_s
-        self._kp = p.rate_p_gain
-        self._ki = p.rate_i_gain_per_s
+        self._ka_p, self._ka_y = p.pitch_angle_gain_per_s, p.yaw_angle_gain_per_s
+        self._kp_p, self._kp_y = p.pitch_rate_p_gain, p.yaw_rate_p_gain
+        self._ki_p, self._ki_y = p.pitch_rate_i_gain_per_s, p.yaw_rate_i_gain_per_s
         self._i_limit = r(p.integrator_limit_dps)
         self._max_rate = r(p.max_rate_dps)
         self._max_joint_rate = r(p.max_joint_rate_dps)
@@ -388,13 +431,13 @@ class Stabilizer:
         self.retracted = False
 
         # ---- angle loops -> Euler-rate references (earth-referenced pitch and yaw rates)
-        pitch_rate_ref = sh.pitch_rate_rad_s + self._ka * (sh.pitch_rad - pitch)
+        pitch_rate_ref = sh.pitch_rate_rad_s + self._ka_p * (sh.pitch_rad - pitch)
         if sh.yaw_frame is YawFrame.EARTH:
-            yaw_rate_ref = sh.yaw_rate_rad_s + self._ka * wrap_pi(sh.yaw_rad - self.camera_yaw_earth_rad)
+            yaw_rate_ref = sh.yaw_rate_rad_s + self._ka_y * wrap_pi(sh.yaw_rad - self.camera_yaw_earth_rad)
         else:
             # follow: the vehicle's own yaw rate (when known) plus the shaped motion relative to it
             yaw_rate_ref = sh.yaw_rate_rad_s + (self._heading_rate if heading is not None else 0.0) \
-                + self._ka * wrap_pi(sh.yaw_rad - self.camera_yaw_vehicle_rad)
+                + self._ka_y * wrap_pi(sh.yaw_rad - self.camera_yaw_vehicle_rad)
         m = self._max_rate
         pitch_rate_ref = m if pitch_rate_ref > m else -m if pitch_rate_ref < -m else pitch_rate_ref
         yaw_rate_ref = m if yaw_rate_ref > m else -m if yaw_rate_ref < -m else yaw_rate_ref
@@ -412,9 +455,8 @@ class Stabilizer:
             cp0, cq0, cr0 = carrier_rates
             ff_p = cp0 * sjy - cq0 * cjy
             ff_y = -cr0 - sjp * inv_c * (cp0 * cjy + cq0 * sjy)
-        kp = self._kp
-        cmd_p = ff_p + ref_y + kp * e_y + self._i_y
-        cmd_y = ff_y + (ref_z + kp * e_z + self._i_z) * inv_c
+        cmd_p = ff_p + ref_y + self._kp_p * e_y + self._i_y
+        cmd_y = ff_y + (ref_z + self._kp_y * e_z + self._i_z) * inv_c
 
         # ---- limits and anti-windup
         lo, hi = self._pitch_lim
@@ -432,14 +474,13 @@ class Stabilizer:
             cmd_y = 0.0
         elif sat_y:
             cmd_y = math.copysign(jm, cmd_y)
-        ki_dt = self._ki * dtc
         il = self._i_limit
         # conditional integration: no growth in the direction that is already saturated
         if not (sat_p and e_y * cmd_p > 0.0):
-            i = self._i_y + ki_dt * e_y
+            i = self._i_y + self._ki_p * dtc * e_y
             self._i_y = il if i > il else -il if i < -il else i
         if not (sat_y and e_z * cmd_y > 0.0):
-            i = self._i_z + ki_dt * e_z
+            i = self._i_z + self._ki_y * dtc * e_z
             self._i_z = il if i > il else -il if i < -il else i
         self.at_pitch_limit = sh.at_pitch_limit or push_p
         self.at_yaw_limit = sh.at_yaw_limit or push_y
@@ -458,9 +499,8 @@ class Stabilizer:
                               and sh.pitch_rate_rad_s == 0.0 and sh.yaw_rate_rad_s == 0.0):
             self.retracted = True
             return MotorCommand(MotorState.OFF)
-        ka = self._ka
-        return MotorCommand(MotorState.DRIVE, sh.pitch_rate_rad_s + ka * (sh.pitch_rad - jp),
-                            sh.yaw_rate_rad_s + ka * wrap_pi(sh.yaw_rad - jy))
+        return MotorCommand(MotorState.DRIVE, sh.pitch_rate_rad_s + self._ka_p * (sh.pitch_rad - jp),
+                            sh.yaw_rate_rad_s + self._ka_y * wrap_pi(sh.yaw_rad - jy))
 
     # ------------------------------------------------------------ status
 

@@ -23,11 +23,11 @@ drag (Coulomb friction shows as a low-frequency gain below 1 as well), L the del
 and the carrier's motion reaches the camera through S = 1/(1 + L) (without the autopilot's rate
 feedforward, which only helps): the isolation at 1 Hz is |S(j2π)| in dB.
 
-**Design** (`design_gains`): the gains are shared by both axes (one set in the config), so they are
-chosen on both identified models at once: of a grid of (ka, kp, ki), those whose loop has at least
-`phase_margin_deg` and `gain_margin_db` on every axis, the one with the best worst-axis isolation at
-1 Hz. The margins are the classical ones of L (phase margin at each gain crossover, gain margin at each
-phase crossover of −180°), computed on a fine frequency grid.
+**Design** (`design_gains`): each axis has its own gains (`stabilizer.pitch_*`, `stabilizer.yaw_*`),
+chosen on its own identified model: of a grid of (ka, kp, ki), those whose loop has at least
+`phase_margin_deg` and `gain_margin_db`, the one with the best isolation at 1 Hz. The margins are the
+classical ones of L (phase margin at each gain crossover, gain margin at each phase crossover of
+−180°), computed on a fine frequency grid.
 """
 
 from __future__ import annotations
@@ -214,18 +214,39 @@ def check_model(axis: str, model: PlantModel) -> PlantModel:
 
 @dataclass(frozen=True)
 class Gains:
+    """One axis' gains (the stabilizer's `<axis>_angle_gain_per_s`, `<axis>_rate_p_gain`,
+    `<axis>_rate_i_gain_per_s`)."""
+
     angle_gain_per_s: float
     rate_p_gain: float
     rate_i_gain_per_s: float
 
     @classmethod
-    def from_config(cls, stabilizer_cfg: dict[str, Any]) -> Gains:
-        return cls(stabilizer_cfg["angle_gain_per_s"], stabilizer_cfg["rate_p_gain"],
-                   stabilizer_cfg["rate_i_gain_per_s"])
+    def from_config(cls, stabilizer_cfg: dict[str, Any], axis: str) -> Gains:
+        return cls(stabilizer_cfg[f"{axis}_angle_gain_per_s"], stabilizer_cfg[f"{axis}_rate_p_gain"],
+                   stabilizer_cfg[f"{axis}_rate_i_gain_per_s"])
 
-    def as_config(self) -> dict[str, float]:
-        return {"angle_gain_per_s": round(self.angle_gain_per_s, 3), "rate_p_gain": round(self.rate_p_gain, 4),
-                "rate_i_gain_per_s": round(self.rate_i_gain_per_s, 2)}
+    def as_config(self, axis: str) -> dict[str, float]:
+        return {f"{axis}_angle_gain_per_s": round(self.angle_gain_per_s, 3),
+                f"{axis}_rate_p_gain": round(self.rate_p_gain, 4),
+                f"{axis}_rate_i_gain_per_s": round(self.rate_i_gain_per_s, 2)}
+
+    def describe(self) -> str:
+        return (f"angle {self.angle_gain_per_s:.4g}/s, rate P {self.rate_p_gain:.4g}, "
+                f"rate I {self.rate_i_gain_per_s:.4g}/s")
+
+
+def gains_from_config(stabilizer_cfg: dict[str, Any]) -> dict[str, Gains]:
+    """Both axes' gains of a `stabilizer` config section."""
+    return {axis: Gains.from_config(stabilizer_cfg, axis) for axis in AXES}
+
+
+def gains_config(gains: dict[str, Gains]) -> dict[str, float]:
+    """The `stabilizer` keys of per-axis gains (rounded as written to a config file)."""
+    out: dict[str, float] = {}
+    for axis, g in gains.items():
+        out.update(g.as_config(axis))
+    return out
 
 
 W_GRID = 2 * np.pi * np.logspace(-1.5, 2.6, 1500)  # 0.03 .. 400 Hz (the loop runs at 819.2 Hz)
@@ -280,38 +301,45 @@ def margins(model: PlantModel, g: Gains, w: np.ndarray = W_GRID) -> Margins:
 
 @dataclass(frozen=True)
 class Design:
-    gains: Gains
+    gains: dict[str, Gains]  # per axis
     per_axis: dict[str, Margins]
     phase_margin_deg: float  # required
     gain_margin_db: float
     candidates: int = 0
 
 
-def design_gains(models: dict[str, PlantModel], phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
-                 max_rate_p: float = 20.0, max_rate_i: float = 2000.0, max_angle: float = 100.0) -> Design:
-    """The gains with the best worst-axis isolation at 1 Hz whose loops keep the margins (module doc)."""
-    best: tuple[float, Gains, dict[str, Margins]] | None = None
+def design_axis(axis: str, model: PlantModel, phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
+                max_rate_p: float = 20.0, max_rate_i: float = 2000.0,
+                max_angle: float = 100.0) -> tuple[Gains, Margins, int]:
+    """The gains with the best isolation at 1 Hz whose loop on `model` keeps the margins (module doc);
+    ValueError if none does. Returns the gains, their margins and the number of candidates tried."""
+    best: tuple[float, Gains, Margins] | None = None
     n = 0
     for kp in np.geomspace(0.05, max_rate_p, 28):
+        # ki and ka scaled by the loop's own crossover ~ kp·K/T, at most the delay's 1/L
+        wc = min(kp * model.gain / max(model.time_constant_s, 1e-4), 1.0 / max(model.delay_s, 1e-4))
         for ratio in (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0):  # ki/kp as a share of the crossover (rad/s)
             for ka_share in (0.05, 0.1, 0.15, 0.2, 0.3, 0.4):
-                # ki and ka scaled by the loop's own crossover ~ kp·K/T (model of the fastest axis)
-                wc = min(kp * m.gain / max(m.time_constant_s, 1e-4) for m in models.values())
-                wc = min(wc, 1.0 / max(max(m.delay_s for m in models.values()), 1e-4))
-                ki = min(kp * ratio * wc, max_rate_i)
-                ka = min(ka_share * wc, max_angle)
-                g = Gains(float(ka), float(kp), float(ki))
-                ms = {axis: margins(m, g) for axis, m in models.items()}
+                g = Gains(float(min(ka_share * wc, max_angle)), float(kp), float(min(kp * ratio * wc, max_rate_i)))
+                m = margins(model, g)
                 n += 1
-                if all(x.phase_margin_deg >= phase_margin_deg and x.gain_margin_db >= gain_margin_db
-                       for x in ms.values()):
-                    worst = max(x.isolation_db for x in ms.values())
-                    if best is None or worst < best[0]:
-                        best = (worst, g, ms)
+                if m.phase_margin_deg >= phase_margin_deg and m.gain_margin_db >= gain_margin_db and \
+                        (best is None or m.isolation_db < best[0]):
+                    best = (m.isolation_db, g, m)
     if best is None:
-        raise ValueError(f"no gains keep {phase_margin_deg:g}° phase and {gain_margin_db:g} dB gain margin on "
-                         "the identified plant (is the delay very long, or the response measured wrongly?)")
-    return Design(best[1], best[2], phase_margin_deg, gain_margin_db, n)
+        raise ValueError(f"{axis}: no gains keep {phase_margin_deg:g}° phase and {gain_margin_db:g} dB gain margin "
+                         "on the identified plant (is the delay very long, or the response measured wrongly?)")
+    return best[1], best[2], n
+
+
+def design_gains(models: dict[str, PlantModel], phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
+                 **limits: float) -> Design:
+    """Each axis' gains on its own model (`design_axis`)."""
+    gains, per_axis, n = {}, {}, 0
+    for axis, model in models.items():
+        gains[axis], per_axis[axis], k = design_axis(axis, model, phase_margin_deg, gain_margin_db, **limits)
+        n += k
+    return Design(gains, per_axis, phase_margin_deg, gain_margin_db, n)
 
 
 # ---------------------------------------------------------------- step responses
@@ -394,7 +422,7 @@ class TuneReport:
     responses: dict[str, AxisResponse] = field(default_factory=dict)
     models: dict[str, PlantModel] = field(default_factory=dict)
     design: Design | None = None
-    current: Gains | None = None
+    current: dict[str, Gains] = field(default_factory=dict)
     current_margins: dict[str, Margins] = field(default_factory=dict)
     predicted_step: dict[str, StepMetrics] = field(default_factory=dict)
     measured_step: dict[str, StepMetrics] = field(default_factory=dict)
@@ -413,9 +441,9 @@ class TuneReport:
             "response": {a: {"freqs_hz": list(r.freqs_hz), "gain_db": [20 * math.log10(abs(h)) for h in r.response],
                              "phase_deg": [math.degrees(cmath.phase(h)) for h in r.response]}
                          for a, r in self.responses.items()},
-            "current": None if self.current is None else self.current.as_config(),
+            "current": gains_config(self.current) if self.current else None,
             "current_margins": {a: m(x) for a, x in self.current_margins.items()},
-            "tuned": None if self.design is None else self.design.gains.as_config(),
+            "tuned": None if self.design is None else gains_config(self.design.gains),
             "tuned_margins": {} if self.design is None else {a: m(x) for a, x in self.design.per_axis.items()},
             "required": None if self.design is None else {"phase_margin_deg": self.design.phase_margin_deg,
                                                           "gain_margin_db": self.design.gain_margin_db},
@@ -481,7 +509,7 @@ def measure_step(app: Any, runner: AppRunner, axis: str, gains: Gains, step_deg:
 
     stab = app.stabilizer
     saved = _stabilizer_section(stab)
-    fast = {**saved, **gains.as_config(), f"{axis}_max_rate_dps": STEP_SLEW_DPS, f"{axis}_max_accel_dps2": 100000.0}
+    fast = {**saved, **gains.as_config(axis), f"{axis}_max_rate_dps": STEP_SLEW_DPS, f"{axis}_max_accel_dps2": 100000.0}
     stab.apply_config(fast)
     protocol = app.protocol
     hold = GimbalSetpoint(SetpointMode.ANGLE, pitch_rad=0.0, yaw_rad=0.0)
@@ -521,7 +549,7 @@ def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margi
     """
     report = TuneReport()
     stab = app.stabilizer
-    report.current = Gains(stab.p.angle_gain_per_s, stab.p.rate_p_gain, stab.p.rate_i_gain_per_s)
+    report.current = gains_from_config(_stabilizer_section(stab))
     for axis in AXES:
         exp = FrequencyResponseExperiment(axis, stab, amplitude_deg=amplitude_deg)
         app.stabilizer = exp
@@ -538,9 +566,9 @@ def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margi
         report.responses[axis] = resp
         report.models[axis] = check_model(axis, fit_plant(resp))
     report.design = design_gains(report.models, phase_margin_deg, gain_margin_db)
-    report.current_margins = {a: margins(m, report.current) for a, m in report.models.items()}
-    g = report.design.gains
+    report.current_margins = {a: margins(m, report.current[a]) for a, m in report.models.items()}
     for axis, model in report.models.items():
+        g = report.design.gains[axis]
         t, y = predicted_step(model, g, step_deg, max_rate_dps=stab.p.max_rate_dps)
         report.predicted_step[axis] = step_metrics(t, y, 0.0, step_deg)
         if measure:
@@ -557,20 +585,18 @@ def describe(report: TuneReport) -> str:
         state = "" if x.stable else "  UNSTABLE"
         return (f"phase margin {x.phase_margin_deg:.1f}°, gain margin {gm}, crossover {x.crossover_hz:.1f} Hz, "
                 f"isolation at 1 Hz {x.isolation_db:.1f} dB{state}")
-    if report.current is not None:
-        c = report.current
-        lines.append(f"current gains: angle {c.angle_gain_per_s:g}/s, rate P {c.rate_p_gain:g}, "
-                     f"rate I {c.rate_i_gain_per_s:g}/s")
+    if report.current:
+        lines.append("current gains:")
         for axis, x in report.current_margins.items():
-            lines.append(f"  {axis}: {m(x)}")
+            lines.append(f"  {axis}: {report.current[axis].describe()}")
+            lines.append(f"  {' ' * len(axis)}  {m(x)}")
     if report.design is not None:
         d = report.design
-        g = d.gains.as_config()
-        lines.append(f"tuned gains (>= {d.phase_margin_deg:g}° phase, >= {d.gain_margin_db:g} dB gain margin): "
-                     f"angle {g['angle_gain_per_s']:g}/s, rate P {g['rate_p_gain']:g}, "
-                     f"rate I {g['rate_i_gain_per_s']:g}/s")
+        lines.append(f"tuned gains (>= {d.phase_margin_deg:g}° phase, >= {d.gain_margin_db:g} dB gain margin):")
         for axis, x in d.per_axis.items():
-            lines.append(f"  {axis}: {m(x)}")
+            g = d.gains[axis]
+            lines.append(f"  {axis}: {g.describe()}")
+            lines.append(f"  {' ' * len(axis)}  {m(x)}")
     for axis, s in report.predicted_step.items():
         lines.append(f"{axis} step {s.target_deg:g}°: predicted {s.describe()}")
         if axis in report.measured_step:

@@ -38,7 +38,8 @@ def test_without_stabilization_the_camera_would_follow_the_sway() -> None:
     from mavgimbal import config
 
     cfg = config.default_config()
-    cfg["stabilizer"].update(angle_gain_per_s=0.0, rate_p_gain=0.0, rate_i_gain_per_s=0.0, feedforward=False)
+    cfg["stabilizer"].update({f"{axis}_{key}": 0.0 for axis in ("pitch", "yaw")
+                              for key in ("angle_gain_per_s", "rate_p_gain", "rate_i_gain_per_s")}, feedforward=False)
     sim = Simulation(SimOptions(sways=[("pitch", SWAY_DEG, 0.5)], duration_s=8.0, seed=3, config=cfg))
     summary = sim.run()
     assert summary["los_error_deg"]["pitch"]["rms"] > 0.3 * summary["carrier_motion_rms_deg"]["pitch"]

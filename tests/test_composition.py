@@ -40,7 +40,7 @@ protocol:
   status_rate_hz: 20
   mode: device
 stabilizer:
-  angle_gain_per_s: 8.0
+  pitch_angle_gain_per_s: 8.0
   pitch_min_deg: -100.0
 motors:
   backend: ardupilot-servo  # the hardware side has no ODrive line here

@@ -56,7 +56,7 @@ def test_table_names_types_and_ranges_come_from_the_schema() -> None:
         assert p.index == i and len(p.name) <= 16 and p.name.startswith("GMB_")
         assert p.schema_key is section_of(config.SCHEMA, p.section)[p.key]
     types = {p.name: p.param_type for p in table}
-    assert types["GMB_RATE_P"] == REAL32 and types["GMB_CTRL_DIV"] == INT32
+    assert types["GMB_PITCH_RATE_P"] == REAL32 and types["GMB_CTRL_DIV"] == INT32
     assert types["GMB_FF_EN"] == INT32 and types["GMB_STAT_FRAME"] == INT32
 
 
@@ -77,7 +77,7 @@ def test_request_list_sends_every_parameter_once_with_count_and_index_paced() ->
     # paced at params.list_rate_hz (200/s): not one burst, done within a few tenths of a second
     assert 0.8 * (n - 1) / 200.0 <= t - 10.0 <= 0.5
     by = {v.param_id: v for v in got}
-    assert by["GMB_RATE_P"].param_value == pytest.approx(0.8) and by["GMB_RATE_P"].param_type == REAL32
+    assert by["GMB_PITCH_RATE_P"].param_value == pytest.approx(0.8) and by["GMB_PITCH_RATE_P"].param_type == REAL32
     # INT32 bytewise: the float's bytes are the integer's
     raw = struct.unpack("<i", struct.pack("<f", by["GMB_CTRL_DIV"].param_value))[0]
     assert raw == 1 and by["GMB_CTRL_DIV"].param_type == INT32
@@ -86,37 +86,37 @@ def test_request_list_sends_every_parameter_once_with_count_and_index_paced() ->
 
 def test_request_read_by_name_and_by_index_and_unknown_ignored() -> None:
     svc, _, _ = service()
-    out = svc.handle(GCS.wire(m.MAVLink_param_request_read_message(1, 154, b"GMB_RATE_I", -1)), 1.0, "gcs")
+    out = svc.handle(GCS.wire(m.MAVLink_param_request_read_message(1, 154, b"GMB_PITCH_RATE_I", -1)), 1.0, "gcs")
     (v,) = values(out)
-    assert v.param_id == "GMB_RATE_I" and v.param_value == 200.0 and v.param_index == 2
+    assert v.param_id == "GMB_PITCH_RATE_I" and v.param_value == 200.0 and v.param_index == 2
     out = svc.handle(GCS.wire(m.MAVLink_param_request_read_message(1, 154, b"", 0)), 1.0, "gcs")
-    assert values(out)[0].param_id == "GMB_ANG_P"
+    assert values(out)[0].param_id == "GMB_PITCH_ANG_P"
     assert svc.handle(GCS.wire(m.MAVLink_param_request_read_message(1, 154, b"NOPE", -1)), 1.0, "gcs") == []
     assert svc.handle(GCS.wire(m.MAVLink_param_request_read_message(1, 154, b"", 999)), 1.0, "gcs") == []
     assert svc.counters["unknown"] == 2
     # another component's or another system's request is not ours; other messages are passed on
-    assert svc.handle(GCS.wire(m.MAVLink_param_request_read_message(1, 1, b"GMB_RATE_I", -1)), 1.0, "gcs") == []
-    assert svc.handle(GCS.wire(m.MAVLink_param_request_read_message(7, 154, b"GMB_RATE_I", -1)), 1.0, "gcs") == []
+    assert svc.handle(GCS.wire(m.MAVLink_param_request_read_message(1, 1, b"GMB_PITCH_RATE_I", -1)), 1.0, "gcs") == []
+    assert svc.handle(GCS.wire(m.MAVLink_param_request_read_message(7, 154, b"GMB_PITCH_RATE_I", -1)), 1.0, "gcs") == []
     assert svc.handle(GCS.heartbeat(), 1.0, "gcs") is None
 
 
 def test_set_valid_gain_changes_the_stabilizer_and_is_echoed_on_every_link() -> None:
     svc, _, stab = service()
     stab._i_y = 0.3  # loop state that a parameter change must keep
-    out = svc.handle(psets("GMB_RATE_P", 1.5), 1.0, "gcs")
+    out = svc.handle(psets("GMB_PITCH_RATE_P", 1.5), 1.0, "gcs")
     (v,) = values(out)
     assert out[0].link_name is None  # broadcast: every GCS sees the new value
-    assert v.param_id == "GMB_RATE_P" and v.param_value == pytest.approx(1.5) and v.param_index == 1
-    assert stab._kp == pytest.approx(1.5) and stab.p.rate_p_gain == pytest.approx(1.5)
+    assert v.param_id == "GMB_PITCH_RATE_P" and v.param_value == pytest.approx(1.5) and v.param_index == 1
+    assert stab._kp_p == pytest.approx(1.5) and stab.p.pitch_rate_p_gain == pytest.approx(1.5)
     assert stab._i_y == 0.3
-    assert svc.value("GMB_RATE_P") == pytest.approx(1.5)
+    assert svc.value("GMB_PITCH_RATE_P") == pytest.approx(1.5)
 
 
 @pytest.mark.parametrize("name, value, ptype, why", [
-    ("GMB_RATE_P", 50.0, REAL32, "above the maximum"),
-    ("GMB_RATE_P", -1.0, REAL32, "below the minimum"),
-    ("GMB_RATE_P", math.nan, REAL32, "not a finite number"),
-    ("GMB_RATE_P", 1.0, INT32, "sent as type"),
+    ("GMB_PITCH_RATE_P", 50.0, REAL32, "above the maximum"),
+    ("GMB_PITCH_RATE_P", -1.0, REAL32, "below the minimum"),
+    ("GMB_PITCH_RATE_P", math.nan, REAL32, "not a finite number"),
+    ("GMB_PITCH_RATE_P", 1.0, INT32, "sent as type"),
     ("GMB_CTRL_DIV", encode_int(100, "bytewise"), INT32, "above the maximum"),
     ("GMB_CTRL_DIV", 2.0, REAL32, "sent as type"),
     ("GMB_FF_EN", encode_int(2, "bytewise"), INT32, "not 0 or 1"),
@@ -125,13 +125,13 @@ def test_set_valid_gain_changes_the_stabilizer_and_is_echoed_on_every_link() -> 
 def test_bad_set_is_refused_with_the_old_value_echoed_and_the_reason(name, value, ptype, why, caplog) -> None:
     svc, _, stab = service()
     before = svc.value(name)
-    kp_before = stab._kp
+    kp_before = stab._kp_p
     out = svc.handle(psets(name, value, ptype), 1.0, "gcs")
     (v,) = values(out)
     assert out[0].link_name == "gcs"
     wire = svc.by_name[name].to_wire(before)
-    assert (v.param_value == pytest.approx(wire)) if ptype == REAL32 and name == "GMB_RATE_P" else True
-    assert svc.value(name) == before and stab._kp == kp_before
+    assert (v.param_value == pytest.approx(wire)) if ptype == REAL32 and name == "GMB_PITCH_RATE_P" else True
+    assert svc.value(name) == before and stab._kp_p == kp_before
     text = [o.msg for o in out if o.msg.get_type() == "STATUSTEXT"][0].text
     assert name in text
     assert why in caplog.text and svc.counters["set_refused"] == 1
@@ -185,24 +185,24 @@ def test_protocol_rates_and_limits_follow_their_parameters() -> None:
 def test_only_the_sender_in_control_may_set() -> None:
     svc, protocol, stab = service()
     protocol.primary = (245, 190)  # a client took control (CONFIGURE)
-    out = svc.handle(psets("GMB_RATE_P", 1.5), 1.0, "gcs")
-    assert values(out)[0].param_value == pytest.approx(0.8) and stab._kp == pytest.approx(0.8)
+    out = svc.handle(psets("GMB_PITCH_RATE_P", 1.5), 1.0, "gcs")
+    assert values(out)[0].param_value == pytest.approx(0.8) and stab._kp_p == pytest.approx(0.8)
     assert svc.counters["set_not_in_control"] == 1
-    out = svc.handle(psets("GMB_RATE_P", 1.5, peer=Peer(245, 190)), 1.0, "gcs")
-    assert stab._kp == pytest.approx(1.5)
+    out = svc.handle(psets("GMB_PITCH_RATE_P", 1.5, peer=Peer(245, 190)), 1.0, "gcs")
+    assert stab._kp_p == pytest.approx(1.5)
 
 
 def test_device_mode_only_the_autopilot_while_its_manager_drives() -> None:
     svc, protocol, stab = service(mode="device")
-    assert svc.handle(psets("GMB_RATE_P", 1.1), 1.0, "gcs") is not None and stab._kp == pytest.approx(1.1)
+    assert svc.handle(psets("GMB_PITCH_RATE_P", 1.1), 1.0, "gcs") is not None and stab._kp_p == pytest.approx(1.1)
     ap = Peer(1, 1)
     sp = ap.wire(m.MAVLink_gimbal_device_set_attitude_message(1, 154, 0, [1, 0, 0, 0], math.nan, math.nan,
                                                               math.nan))
     protocol.handle(sp, 2.0, "autopilot")
-    svc.handle(psets("GMB_RATE_P", 1.2), 2.1, "gcs")
-    assert stab._kp == pytest.approx(1.1)
-    svc.handle(psets("GMB_RATE_P", 1.3, peer=ap), 2.1, "autopilot")
-    assert stab._kp == pytest.approx(1.3)
+    svc.handle(psets("GMB_PITCH_RATE_P", 1.2), 2.1, "gcs")
+    assert stab._kp_p == pytest.approx(1.1)
+    svc.handle(psets("GMB_PITCH_RATE_P", 1.3, peer=ap), 2.1, "autopilot")
+    assert stab._kp_p == pytest.approx(1.3)
 
 
 def test_storage_writes_atomically_only_on_request_and_load_reads_it_back(tmp_path: Path) -> None:
@@ -210,28 +210,28 @@ def test_storage_writes_atomically_only_on_request_and_load_reads_it_back(tmp_pa
     cfg_file.write_text("params:\n  file: gimbal.params.yaml\nstabilizer:\n  rate_p_gain: 0.9\n")
     cfg = config.load(cfg_file)
     stored = tmp_path / "gimbal.params.yaml"
-    assert cfg["params"]["file"] == str(stored) and cfg["stabilizer"]["rate_p_gain"] == 0.9
+    assert cfg["params"]["file"] == str(stored) and cfg["stabilizer"]["pitch_rate_p_gain"] == 0.9
     svc, _, _ = service(cfg)
-    svc.handle(psets("GMB_RATE_I", 150.0), 1.0, "gcs")
+    svc.handle(psets("GMB_PITCH_RATE_I", 150.0), 1.0, "gcs")
     assert not stored.exists()  # persist: on_request
     out = svc.handle(GCS.long(m.MAV_CMD_PREFLIGHT_STORAGE, 1), 1.0, "gcs")
     ack = out[0].msg
     assert ack.get_type() == "COMMAND_ACK" and ack.result == m.MAV_RESULT_ACCEPTED
     assert ack.command == m.MAV_CMD_PREFLIGHT_STORAGE and ack.target_system == 255
     doc = yaml.safe_load(stored.read_text())
-    assert doc["stabilizer"]["rate_i_gain_per_s"] == 150.0
+    assert doc["stabilizer"]["pitch_rate_i_gain_per_s"] == 150.0
     assert not list(tmp_path.glob(".*.tmp"))  # the temporary file was renamed, none left over
     again = config.load(cfg_file)
-    assert again["stabilizer"]["rate_i_gain_per_s"] == 150.0 and again["stabilizer"]["rate_p_gain"] == 0.9
+    assert again["stabilizer"]["pitch_rate_i_gain_per_s"] == 150.0 and again["stabilizer"]["pitch_rate_p_gain"] == 0.9
     assert doc["estimator"]["mahony"]["kp_per_s"] == 1.2  # nested sections stored as in the config
     assert again["estimator"]["tilt"] == config.default_config()["estimator"]["tilt"] | doc["estimator"]["tilt"]
     # reset to the config file's values (param1 = 2), then reload what is stored (param1 = 0)
     svc2, _, stab2 = service(again)
     svc2.handle(GCS.long(m.MAV_CMD_PREFLIGHT_STORAGE, 2), 1.0, "gcs")
-    assert stab2._ki == 150.0  # the service's base is what it started with (file + stored)
+    assert stab2._ki_p == 150.0  # the service's base is what it started with (file + stored)
     # a bad value in the stored file is reported with its key, as in the config file
     stored.write_text("stabilizer:\n  rate_p_gain: 99\n")
-    with pytest.raises(config.ConfigError, match="stabilizer.rate_p_gain: 99"):
+    with pytest.raises(config.ConfigError, match="stabilizer.pitch_rate_p_gain: 99"):
         config.load(cfg_file)
 
 
@@ -247,10 +247,10 @@ def test_on_set_policy_stores_every_accepted_set(tmp_path: Path) -> None:
     cfg = config.default_config()
     cfg["params"] = {**cfg["params"], "file": str(tmp_path / "p.yaml"), "persist": "on_set"}
     svc, _, _ = service(cfg)
-    svc.handle(psets("GMB_ANG_P", 12.0), 1.0, "gcs")
-    assert yaml.safe_load((tmp_path / "p.yaml").read_text())["stabilizer"]["angle_gain_per_s"] == 12.0
-    svc.handle(psets("GMB_ANG_P", 1000.0), 1.0, "gcs")  # refused: not stored
-    assert yaml.safe_load((tmp_path / "p.yaml").read_text())["stabilizer"]["angle_gain_per_s"] == 12.0
+    svc.handle(psets("GMB_PITCH_ANG_P", 12.0), 1.0, "gcs")
+    assert yaml.safe_load((tmp_path / "p.yaml").read_text())["stabilizer"]["pitch_angle_gain_per_s"] == 12.0
+    svc.handle(psets("GMB_PITCH_ANG_P", 1000.0), 1.0, "gcs")  # refused: not stored
+    assert yaml.safe_load((tmp_path / "p.yaml").read_text())["stabilizer"]["pitch_angle_gain_per_s"] == 12.0
 
 
 def test_merge_stored_leaves_configs_without_a_params_file_alone() -> None:
@@ -285,6 +285,6 @@ def _tracking_error_rms_deg(seed: int, param: tuple[str, float] | None) -> float
 @pytest.mark.parametrize("seed", [0, 7])
 def test_set_gain_changes_the_step_response(seed: int) -> None:
     default = _tracking_error_rms_deg(seed, None)
-    stiff = _tracking_error_rms_deg(seed, ("GMB_RATE_I", 1000.0))
+    stiff = _tracking_error_rms_deg(seed, ("GMB_PITCH_RATE_I", 1000.0))
     assert default < 0.5
     assert stiff > 2.0 * default, (default, stiff)

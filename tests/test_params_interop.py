@@ -98,13 +98,13 @@ def test_fetch_set_refuse_store_restart_with_pymavlink(tmp_path: Path) -> None:
         assert len(params) == N and set(params) == {k[0] for k in PARAMETER_KEYS}
         assert sorted(v.param_index for v in params.values()) == list(range(N))
         assert all(v.param_count == N for v in params.values())
-        assert params["GMB_RATE_P"].param_value == pytest.approx(0.8)
+        assert params["GMB_PITCH_RATE_P"].param_value == pytest.approx(0.8)
 
-        conn.param_set_send("GMB_RATE_P", 1.25)  # REAL32, as `param set` sends a float parameter
-        assert wait_value(conn, "GMB_RATE_P").param_value == pytest.approx(1.25)
-        conn.param_set_send("GMB_RATE_P", 50.0)  # above the maximum 20: refused, the old value echoed
-        assert wait_value(conn, "GMB_RATE_P").param_value == pytest.approx(1.25)
-        assert read(conn, "GMB_RATE_P").param_value == pytest.approx(1.25)
+        conn.param_set_send("GMB_PITCH_RATE_P", 1.25)  # REAL32, as `param set` sends a float parameter
+        assert wait_value(conn, "GMB_PITCH_RATE_P").param_value == pytest.approx(1.25)
+        conn.param_set_send("GMB_PITCH_RATE_P", 50.0)  # above the maximum 20: refused, the old value echoed
+        assert wait_value(conn, "GMB_PITCH_RATE_P").param_value == pytest.approx(1.25)
+        assert read(conn, "GMB_PITCH_RATE_P").param_value == pytest.approx(1.25)
         # an INT32 the way MAVProxy sets it (mavset with the fetched type: bytewise)
         assert MAVParmDict().mavset(conn, "GMB_CTRL_DIV", 2, parm_type=m.MAV_PARAM_TYPE_INT32)
         v = read(conn, "GMB_CTRL_DIV")
@@ -125,7 +125,7 @@ def test_fetch_set_refuse_store_restart_with_pymavlink(tmp_path: Path) -> None:
     conn = None
     try:
         conn = connect(port)
-        assert read(conn, "GMB_RATE_P").param_value == pytest.approx(1.25)
+        assert read(conn, "GMB_PITCH_RATE_P").param_value == pytest.approx(1.25)
         v = read(conn, "GMB_CTRL_DIV")
         assert struct.unpack("<i", struct.pack("<f", v.param_value))[0] == 2
     finally:
@@ -166,14 +166,14 @@ def test_mavsdk_param_plugin(tmp_path: Path) -> None:
         assert sorted(names) == sorted(k[0] for k in PARAMETER_KEYS)
         ints = {p.name: p.value for p in all_params.int_params}
         assert ints["GMB_CTRL_DIV"] == 1 and ints["GMB_FF_EN"] == 1
-        assert param.get_param_float("GMB_RATE_I") == pytest.approx(200.0)
-        param.set_param_float("GMB_RATE_I", 150.0)
-        assert param.get_param_float("GMB_RATE_I") == pytest.approx(150.0)
+        assert param.get_param_float("GMB_PITCH_RATE_I") == pytest.approx(200.0)
+        param.set_param_float("GMB_PITCH_RATE_I", 150.0)
+        assert param.get_param_float("GMB_PITCH_RATE_I") == pytest.approx(150.0)
         param.set_param_int("GMB_CTRL_DIV", 3)
         assert param.get_param_int("GMB_CTRL_DIV") == 3
         with pytest.raises(ParamError):
-            param.set_param_float("GMB_RATE_I", 5000.0)  # above the maximum 2000: refused
-        assert param.get_param_float("GMB_RATE_I") == pytest.approx(150.0)
+            param.set_param_float("GMB_PITCH_RATE_I", 5000.0)  # above the maximum 2000: refused
+        assert param.get_param_float("GMB_PITCH_RATE_I") == pytest.approx(150.0)
     finally:
         try:
             if param is not None:

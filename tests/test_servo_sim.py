@@ -69,7 +69,7 @@ def test_the_simulation_runs_the_servo_path_stably_with_its_default_gains(tmp_pa
                                                          "    yaw:\n      channel: 2\n")
     f.write_text(f"motors:\n  backend: {backend}\n{channels}")
     cfg = config.load(f)
-    assert cfg["stabilizer"]["rate_i_gain_per_s"] == 10.0  # the servo backends' own default
+    assert cfg["stabilizer"]["pitch_rate_i_gain_per_s"] == 10.0  # the servo backends' own default
     sim = Simulation(SimOptions(scenario="sway", sways=[parse_sway("pitch:5:0.5")], duration_s=12.0, config=cfg))
     summary = sim.run()
     assert summary["motors"]["backend"] == backend
@@ -80,10 +80,11 @@ def test_the_simulation_runs_the_servo_path_stably_with_its_default_gains(tmp_pa
 
 def test_a_gain_the_file_sets_wins_over_the_backends_default(tmp_path):
     f = tmp_path / "servo.yaml"
-    f.write_text("motors:\n  backend: ardupilot-servo\nstabilizer:\n  rate_p_gain: 0.2\n")
+    f.write_text("motors:\n  backend: ardupilot-servo\nstabilizer:\n  yaw_rate_p_gain: 0.2\n")
     cfg = config.load(f)
-    assert cfg["stabilizer"]["rate_p_gain"] == 0.2 and cfg["stabilizer"]["angle_gain_per_s"] == 5.0
-    assert config.load(None)["stabilizer"]["rate_i_gain_per_s"] == 200.0  # the ODrive's
+    assert cfg["stabilizer"]["yaw_rate_p_gain"] == 0.2 and cfg["stabilizer"]["pitch_rate_p_gain"] == 0.3
+    assert cfg["stabilizer"]["yaw_angle_gain_per_s"] == 5.0
+    assert config.load(None)["stabilizer"]["pitch_rate_i_gain_per_s"] == 200.0  # the ODrive's
 
 
 def test_servo_travel_short_of_the_advertised_limits_is_an_error_naming_both_keys(tmp_path):

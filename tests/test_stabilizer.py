@@ -43,7 +43,8 @@ def test_params_cover_the_config_section():
 
 def open_loop(**over) -> Stabilizer:
     """A stabilizer with every feedback gain at zero: its command is the feedforward alone."""
-    p = dict(angle_gain_per_s=0.0, rate_p_gain=0.0, rate_i_gain_per_s=0.0)
+    p = {f"{axis}_{key}": 0.0 for axis in ("pitch", "yaw")
+         for key in ("angle_gain_per_s", "rate_p_gain", "rate_i_gain_per_s")}
     p.update(over)
     return Stabilizer(StabilizerParams(**p))
 

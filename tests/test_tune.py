@@ -77,7 +77,7 @@ def test_margins_of_a_known_loop_and_design_keeps_them() -> None:
             assert m.phase_margin_deg >= 45.0 and m.gain_margin_db >= 6.0 and m.stable
     assert d_slow.per_axis["pitch"].crossover_hz < d_fast.per_axis["pitch"].crossover_hz
     # the default gains on the slow plant have lost their margin: that is what the tune is for
-    defaults = tuning.Gains.from_config(config.default_config()["stabilizer"])
+    defaults = tuning.Gains.from_config(config.default_config()["stabilizer"], "pitch")
     assert tuning.margins(slow, defaults).phase_margin_deg < 45.0
     # the margin computation sees the delay's phase (no wrap): a far too high gain is unstable
     assert not tuning.margins(slow, tuning.Gains(80.0, 20.0, 2000.0)).stable
@@ -85,7 +85,7 @@ def test_margins_of_a_known_loop_and_design_keeps_them() -> None:
 
 def test_predicted_step_settles_on_target() -> None:
     m = tuning.PlantModel(0.95, 0.005, 0.005)
-    g = tuning.design_gains({"pitch": m}).gains
+    g = tuning.design_gains({"pitch": m}).gains["pitch"]
     t, y = tuning.predicted_step(m, g, 3.0)
     s = tuning.step_metrics(t, y, 0.0, 3.0)
     assert abs(s.final_error_deg) < 0.05 and s.overshoot_pct < 25.0 and s.rise_time_s < 0.2
@@ -104,7 +104,7 @@ def test_tune_on_the_heavy_simulated_gimbal_keeps_isolation_where_defaults_lose_
     for axis, m in report.design.per_axis.items():
         assert m.phase_margin_deg >= 45.0 and m.gain_margin_db >= 6.0, (axis, m)
         assert report.current_margins[axis].phase_margin_deg < 45.0  # the defaults lost their margin
-    tuned = {**cfg, "stabilizer": {**cfg["stabilizer"], **report.design.gains.as_config()}}
+    tuned = {**cfg, "stabilizer": {**cfg["stabilizer"], **tuning.gains_config(report.design.gains)}}
     iso = measured_isolation_db(tuned, plant, "pitch")
     hand = measured_isolation_db(cfg, plant, "pitch")
     assert iso <= -25.0, iso
@@ -128,3 +128,39 @@ def test_tune_sim_cli_writes_a_config_that_checks(tmp_path: Path) -> None:
     check = run_cli("config", "--check", str(f))
     assert check.returncode == 0, check.stderr
     assert run_cli("tune", "--inertia", "3").returncode == 2  # scaling needs --sim
+
+
+def test_gains_are_per_axis_and_the_shared_keys_of_older_files_set_both(tmp_path: Path) -> None:
+    cfg = config.default_config()["stabilizer"]
+    assert tuning.gains_from_config(cfg) == {"pitch": tuning.Gains(10.0, 0.8, 200.0),
+                                             "yaw": tuning.Gains(10.0, 0.8, 200.0)}
+    f = tmp_path / "old.yaml"
+    f.write_text("stabilizer:\n  rate_p_gain: 0.5\n  yaw_angle_gain_per_s: 7.0\n")
+    stab = config.load(f)["stabilizer"]
+    assert stab["pitch_rate_p_gain"] == stab["yaw_rate_p_gain"] == 0.5
+    assert stab["yaw_angle_gain_per_s"] == 7.0 and stab["pitch_angle_gain_per_s"] == 10.0
+    assert "rate_p_gain" not in stab
+    f.write_text("stabilizer:\n  rate_p_gain: 0.5\n  yaw_rate_p_gain: 0.4\n")  # which one is meant?
+    with pytest.raises(config.ConfigError, match="stabilizer.rate_p_gain: the shared .* stabilizer.yaw_rate_p_gain"):
+        config.load(f)
+    # tune writes the per-axis keys and drops the shared ones, so the file loads
+    from mavgimbal.cmd_tune import write_gains
+
+    f.write_text("stabilizer:\n  rate_p_gain: 0.5\n  max_rate_dps: 100.0\n")
+    gains = {"pitch": tuning.Gains(8.0, 0.7, 150.0), "yaw": tuning.Gains(6.0, 0.9, 120.0)}
+    write_gains(f, config.load(f), tuning.gains_config(gains))
+    written = yaml.safe_load(f.read_text())["stabilizer"]
+    assert written == {"max_rate_dps": 100.0, **tuning.gains_config(gains)}
+    assert tuning.gains_from_config(config.load(f)["stabilizer"]) == gains
+
+
+def test_each_axis_is_designed_on_its_own_plant() -> None:
+    light = tuning.PlantModel(0.95, 0.003, 0.003)
+    heavy = tuning.PlantModel(0.9, 0.03, 0.003)  # ten times the inertia behind the velocity loop
+    d = tuning.design_gains({"pitch": light, "yaw": heavy})
+    assert d.gains["pitch"] != d.gains["yaw"]
+    for axis, model in (("pitch", light), ("yaw", heavy)):
+        m = tuning.margins(model, d.gains[axis])
+        assert m == d.per_axis[axis] and m.phase_margin_deg >= 45.0 and m.gain_margin_db >= 6.0
+    # the light axis' own gains isolate it better than what the heavy one needs
+    assert d.per_axis["pitch"].isolation_db < tuning.margins(light, d.gains["yaw"]).isolation_db

@@ -32,7 +32,8 @@ CONFIG: Section = {
     "backend": Key(ODRIVE, "what drives the joints: odrive = gimbal BLDC motors on an ODrive (ASCII protocol, "
                    "USB CDC or UART; encoder feedback); ardupilot-servo / px4-actuator = hobby servos on the "
                    "autopilot's outputs (MAV_CMD_DO_SET_SERVO / MAV_CMD_DO_SET_ACTUATOR; slow pointing only; "
-                   "their default gains: stabilizer angle_gain_per_s 5, rate_p_gain 0.3, rate_i_gain_per_s 10)",
+                   "their default gains, both axes: stabilizer <axis>_angle_gain_per_s 5, <axis>_rate_p_gain 0.3, "
+                   "<axis>_rate_i_gain_per_s 10)",
                    str, choices=BACKENDS),
     "odrive": odrive.CONFIG,
     "servo": servo.CONFIG,
@@ -42,7 +43,8 @@ CONFIG: Section = {
 # a velocity-controlled drive). A servo behind the autopilot is a position servo reached at 25 Hz
 # through a 50 Hz output frame and its own ~8 Hz position loop: the rate loop must be slow and its
 # integral small, or it winds up against that lag and diverges (with the ODrive's gains it does).
-SERVO_GAINS = {"angle_gain_per_s": 5.0, "rate_p_gain": 0.3, "rate_i_gain_per_s": 10.0}
+SERVO_GAINS = {f"{axis}_{key}": value for axis in ("pitch", "yaw")
+               for key, value in (("angle_gain_per_s", 5.0), ("rate_p_gain", 0.3), ("rate_i_gain_per_s", 10.0))}
 DEFAULT_GAINS: dict[str, dict[str, float]] = {ODRIVE: {}, servo.ARDUPILOT: SERVO_GAINS, servo.PX4: SERVO_GAINS}
 
 
