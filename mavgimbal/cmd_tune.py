@@ -17,10 +17,11 @@ from mavgimbal.schema import ConfigError
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "tune", help="identify the gimbal's axes and set the stabilizer gains (autotune)",
-        description="Move each axis with a small stepped sine (±3° by default) while the carrier is at rest, "
-        "identify gain, inertia (as the drive's velocity-loop time constant) and delay, choose the cascaded "
-        "angle/rate gains with the stated phase and gain margins, and compare the predicted and the "
-        "measured step response. Nothing is written without --yes.")
+        description="Move each axis with a small stepped sine (±3° by default, in the band the motor path "
+        "is commanded at: 1-80 Hz on the ODrive, 0.5-7 Hz on servos through the autopilot) while the carrier "
+        "is at rest, identify gain, time constant (the drive's velocity loop, or the servo's position loop) "
+        "and delay, choose each axis' cascaded angle/rate gains with the stated phase and gain margins, and "
+        "compare the predicted and the measured step response. Nothing is written without --yes.")
     p.add_argument("--config", metavar="FILE", help="YAML config (see `mavgimbal config --default`)")
     p.add_argument("--sim", action="store_true", help="tune the simulated gimbal (same code, lockstep)")
     p.add_argument("--inertia", type=float, default=1.0, metavar="X",
@@ -117,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
                 return 1
             closers.append(app.close)
         if not args.json:
-            print(f"tuning: keep the vehicle still; each axis moves ±{args.amplitude:g}° for about 4 s",
-                  file=sys.stderr)
+            print(f"tuning: keep the vehicle still; each axis moves ±{args.amplitude:g}° for about "
+                  f"{tuning.experiment_seconds(app):.0f} s", file=sys.stderr)
         try:
             report = tuning.tune(app, runner, amplitude_deg=args.amplitude, phase_margin_deg=args.phase_margin,
                                  gain_margin_db=args.gain_margin, measure=not args.no_step)

@@ -2,7 +2,8 @@
 
 **Experiment** (`FrequencyResponseExperiment`): the app runs as always, with this object in the
 stabilizer's place for a few seconds per axis. It commands the axis' joint rate as a stepped sine —
-at each of `EXPERIMENT_FREQS_HZ`, one period to settle, then whole periods measured — whose angle
+at each frequency of the band (`experiment_freqs`), one period to settle, then whole periods
+measured — whose angle
 amplitude is `amplitude_deg` (±3°) and whose rate amplitude is capped at `max_rate_dps`, plus a weak
 hold on the joint angle so the axis does not wander. The gyro's rate about the axis (pitch frame y
 for pitch, z for yaw at pitch 0) is demodulated against the command at each frequency (a lock-in:
@@ -10,10 +11,25 @@ for pitch, z for yaw at pitch 0) is demodulated against the command at each freq
 stabilizer's joint-rate command and its gyro: motor backend, the driver's velocity loop, the frame's
 inertia and friction, the IMU's filter and the loop's delays.
 
+The band is the motor path's: up to a third of the rate at which the backend commands its driver
+(the response above that is the command's zero-order hold and aliasing, not the plant), at most 80 Hz,
+down to 1/90 of the top (at least 0.5 Hz). The ODrive (409.6 commands/s) gets 1–80 Hz; the servo
+backends (25 command batches/s through the autopilot) get 0.5–7 Hz.
+
 **Model** (`PlantModel`): G(s) = K·e^{−sL} / (1 + sT), fitted to the measured response (least squares on
-the complex ratio). T is the inertia as the velocity loop sees it (J / k_v, the driver's velocity gain
-k_v in N m s/rad turns it into kg m²), 1 − K the share of the command lost to viscous friction and
-drag (Coulomb friction shows as a low-frequency gain below 1 as well), L the delay.
+the complex ratio). On a velocity-controlled drive (ODrive) T is the inertia as the velocity loop sees
+it (J / k_v, the driver's velocity gain k_v in N m s/rad turns it into kg m²), 1 − K the share of the
+command lost to viscous friction and drag (Coulomb friction shows as a low-frequency gain below 1 as
+well), L the delay.
+
+On the servo path the same loop structure holds — the servo backend integrates the stabilizer's
+joint-rate command into the commanded joint angle (motors/servo.py) — and the plant from rate command
+to gyro rate is the position servo itself, d/dt ∘ servo ∘ ∫: T is its position loop (a proportional
+loop of gain k_pos is the lag 1/(1 + s/k_pos); its speed and torque limits are not reached at the
+experiment's amplitude), L the command's hold — half the send period (25 Hz: 20 ms) plus half the
+output frame (50 Hz: 10 ms), the zero-order holds of sampled commands — plus the link's latency; the
+whole-µs resolution and the servo's deadband (a few µs) show as a low-frequency gain slightly below 1
+and extra phase, which the margins cover.
 
 **Control law** (stabilizer module doc): cmd = ω_ref + C(s)·(ω_ref − ω), C = kp + ki/s, and
 ω_ref = ka·(θ_ref − θ) (+ the shaped rate). Broken at the joint-rate command, the loop is
@@ -44,6 +60,27 @@ from mavgimbal.motors import MotorCommand, MotorState
 from mavgimbal.types import CarrierState, GimbalDeviceError, GimbalSetpoint, GimbalState, ImuSample
 
 EXPERIMENT_FREQS_HZ: tuple[float, ...] = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 14.0, 20.0, 28.0, 40.0, 56.0, 80.0)
+_BAND_GRID_HZ: tuple[float, ...] = (0.5, 0.7) + EXPERIMENT_FREQS_HZ
+MAX_EXPERIMENT_HZ = 80.0
+
+
+def experiment_freqs(command_rate_hz: float | None) -> tuple[float, ...]:
+    """The identification band for a backend that commands its driver `command_rate_hz` times a second
+    (module doc); None: unknown, the full band."""
+    top = MAX_EXPERIMENT_HZ if command_rate_hz is None else min(MAX_EXPERIMENT_HZ, command_rate_hz / 3.0)
+    low = max(0.5, top / 90.0)
+    band = tuple(f for f in _BAND_GRID_HZ if low <= f <= top + 1e-9)
+    if len(band) < 5:
+        raise ValueError(f"a motor path commanded {command_rate_hz:g} times a second is too slow to identify "
+                         "(at least 15 commands/s are needed)")
+    return band
+
+
+def command_rate_hz(motors: Any) -> float | None:
+    """How often the app's motor backend commands its driver (its `describe()`), None if it does not say."""
+    describe = getattr(motors, "describe", None)
+    rate = describe().get("command_rate_hz") if describe is not None else None
+    return float(rate) if isinstance(rate, int | float) and math.isfinite(rate) and rate > 0 else None
 AXES = ("pitch", "yaw")
 ISOLATION_HZ = 1.0
 
@@ -161,8 +198,8 @@ class PlantModel:
 
     def describe(self) -> str:
         return (f"gain {self.gain:.3f} (friction/drag loses {100 * (1 - self.gain):.1f} % of the command), "
-                f"inertia as time constant J/k_v {1000 * self.time_constant_s:.2f} ms "
-                f"(velocity-loop bandwidth {1 / (2 * math.pi * self.time_constant_s):.1f} Hz), "
+                f"time constant {1000 * self.time_constant_s:.2f} ms (the drive's velocity loop J/k_v, or a "
+                f"servo's position loop: {1 / (2 * math.pi * self.time_constant_s):.1f} Hz), "
                 f"delay {1000 * self.delay_s:.2f} ms (fit error {100 * self.fit_error:.1f} %)")
 
 
@@ -184,10 +221,13 @@ def fit_plant(resp: AxisResponse) -> PlantModel:
         return np.concatenate([r.real, r.imag])
 
     best = None
-    for t0 in (0.001, 0.003, 0.01, 0.03):
-        sol = least_squares(residual, x0=[float(np.abs(h[0])), t0, 0.002], bounds=([0.05, 1e-5, 0.0], [5.0, 1.0, 0.05]))
-        if best is None or sol.cost < best.cost:
-            best = sol
+    # starts from a fast drive's (ms) to a servo's (tens of ms); a delay beyond 0.2 s is no gimbal's
+    for t0 in (0.001, 0.003, 0.01, 0.03, 0.1):
+        for l0 in (0.002, 0.02):
+            sol = least_squares(residual, x0=[float(np.abs(h[0])), t0, l0],
+                                bounds=([0.05, 1e-5, 0.0], [5.0, 1.0, 0.2]))
+            if best is None or sol.cost < best.cost:
+                best = sol
     assert best is not None
     x = best.x
     err = float(np.sqrt(np.mean(np.abs((PlantModel(*x).response(w) - h) / np.abs(h)) ** 2)))
@@ -199,13 +239,12 @@ MAX_FIT_ERROR = 0.35  # a worse fit is not the plant the design assumes: no gain
 
 def check_model(axis: str, model: PlantModel) -> PlantModel:
     """Refuse to design on a model that does not describe the measured response (RuntimeError): gains
-    from it could be unstable. A motor path much slower than the experiment's band (hobby servos
-    through the autopilot) or a resonant frame gives such a response."""
+    from it could be unstable. A resonant frame, a slipping or saturating drive, or a carrier that moved
+    give such a response."""
     if not model.fit_error <= MAX_FIT_ERROR:
         raise RuntimeError(f"{axis}: the measured response does not fit a lag + delay (fit error "
-                           f"{100 * model.fit_error:.0f} % > {100 * MAX_FIT_ERROR:.0f} %): the motor path is "
-                           "slower than the experiment's 1-80 Hz, or the frame resonates; not tuned, keep the "
-                           "backend's default gains")
+                           f"{100 * model.fit_error:.0f} % > {100 * MAX_FIT_ERROR:.0f} %): the frame resonates, "
+                           "the drive saturates or the carrier moved; not tuned, keep the backend's default gains")
     return model
 
 
@@ -249,6 +288,7 @@ def gains_config(gains: dict[str, Gains]) -> dict[str, float]:
     return out
 
 
+ISOLATION_TIE_DB = 0.5  # design: isolation this close to the best counts as equal
 W_GRID = 2 * np.pi * np.logspace(-1.5, 2.6, 1500)  # 0.03 .. 400 Hz (the loop runs at 819.2 Hz)
 
 
@@ -312,8 +352,10 @@ def design_axis(axis: str, model: PlantModel, phase_margin_deg: float = 45.0, ga
                 max_rate_p: float = 20.0, max_rate_i: float = 2000.0,
                 max_angle: float = 100.0) -> tuple[Gains, Margins, int]:
     """The gains with the best isolation at 1 Hz whose loop on `model` keeps the margins (module doc);
-    ValueError if none does. Returns the gains, their margins and the number of candidates tried."""
-    best: tuple[float, Gains, Margins] | None = None
+    of those within `ISOLATION_TIE_DB` of the best, the stiffest angle loop (the isolation hardly depends
+    on it, the pointing speed does). ValueError if none keeps the margins. Returns the gains, their
+    margins and the number of candidates tried."""
+    feasible: list[tuple[float, Gains, Margins]] = []
     n = 0
     for kp in np.geomspace(0.05, max_rate_p, 28):
         # ki and ka scaled by the loop's own crossover ~ kp·K/T, at most the delay's 1/L
@@ -323,13 +365,15 @@ def design_axis(axis: str, model: PlantModel, phase_margin_deg: float = 45.0, ga
                 g = Gains(float(min(ka_share * wc, max_angle)), float(kp), float(min(kp * ratio * wc, max_rate_i)))
                 m = margins(model, g)
                 n += 1
-                if m.phase_margin_deg >= phase_margin_deg and m.gain_margin_db >= gain_margin_db and \
-                        (best is None or m.isolation_db < best[0]):
-                    best = (m.isolation_db, g, m)
-    if best is None:
+                if m.phase_margin_deg >= phase_margin_deg and m.gain_margin_db >= gain_margin_db:
+                    feasible.append((m.isolation_db, g, m))
+    if not feasible:
         raise ValueError(f"{axis}: no gains keep {phase_margin_deg:g}° phase and {gain_margin_db:g} dB gain margin "
                          "on the identified plant (is the delay very long, or the response measured wrongly?)")
-    return best[1], best[2], n
+    best_db = min(x[0] for x in feasible)
+    _, g, m = max((x for x in feasible if x[0] <= best_db + ISOLATION_TIE_DB),
+                  key=lambda x: (x[1].angle_gain_per_s, -x[0]))
+    return g, m, n
 
 
 def design_gains(models: dict[str, PlantModel], phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
@@ -541,6 +585,11 @@ def measure_step(app: Any, runner: AppRunner, axis: str, gains: Gains, step_deg:
     return times, angles, start
 
 
+def experiment_seconds(app: Any) -> float:
+    """How long the identification of one axis takes on the app's motor path."""
+    return FrequencyResponseExperiment("pitch", None, freqs_hz=experiment_freqs(command_rate_hz(app.motors))).duration_s
+
+
 def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margin_deg: float = 45.0,
          gain_margin_db: float = 6.0, step_deg: float = 3.0, measure: bool = True) -> TuneReport:
     """Identify both axes, design the gains, predict and measure their step responses (module doc).
@@ -550,8 +599,9 @@ def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margi
     report = TuneReport()
     stab = app.stabilizer
     report.current = gains_from_config(_stabilizer_section(stab))
+    freqs = experiment_freqs(command_rate_hz(app.motors))
     for axis in AXES:
-        exp = FrequencyResponseExperiment(axis, stab, amplitude_deg=amplitude_deg)
+        exp = FrequencyResponseExperiment(axis, stab, amplitude_deg=amplitude_deg, freqs_hz=freqs)
         app.stabilizer = exp
         try:
             runner.run_until(lambda exp=exp: exp.done, exp.duration_s + 5.0)
@@ -569,10 +619,12 @@ def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margi
     report.current_margins = {a: margins(m, report.current[a]) for a, m in report.models.items()}
     for axis, model in report.models.items():
         g = report.design.gains[axis]
-        t, y = predicted_step(model, g, step_deg, max_rate_dps=stab.p.max_rate_dps)
+        # long enough to settle: a few periods of the crossover (a servo path's is a few Hz)
+        duration = max(0.6, 3.0 / report.design.per_axis[axis].crossover_hz)
+        t, y = predicted_step(model, g, step_deg, duration_s=duration, max_rate_dps=stab.p.max_rate_dps)
         report.predicted_step[axis] = step_metrics(t, y, 0.0, step_deg)
         if measure:
-            times, angles, start = measure_step(app, runner, axis, g, step_deg)
+            times, angles, start = measure_step(app, runner, axis, g, step_deg, duration_s=duration)
             report.measured_step[axis] = step_metrics(times, angles, start, start + step_deg)
     return report
 

@@ -164,3 +164,108 @@ def test_each_axis_is_designed_on_its_own_plant() -> None:
         assert m == d.per_axis[axis] and m.phase_margin_deg >= 45.0 and m.gain_margin_db >= 6.0
     # the light axis' own gains isolate it better than what the heavy one needs
     assert d.per_axis["pitch"].isolation_db < tuning.margins(light, d.gains["yaw"]).isolation_db
+
+
+def test_the_band_follows_the_motor_paths_command_rate() -> None:
+    assert tuning.experiment_freqs(409.6) == tuning.EXPERIMENT_FREQS_HZ  # the ODrive: 1-80 Hz
+    assert tuning.experiment_freqs(None) == tuning.EXPERIMENT_FREQS_HZ
+    servo = tuning.experiment_freqs(25.0)  # servos through the autopilot: below a third of 25 Hz
+    assert servo[0] == 0.5 and max(servo) <= 25.0 / 3.0 and len(servo) >= 7
+    with pytest.raises(ValueError, match="too slow"):
+        tuning.experiment_freqs(5.0)
+
+
+class _ServoPath:
+    """A position servo behind the autopilot, sampled as the servo backend drives it: the joint-rate
+    command integrated into an angle, sent at 25 Hz in whole µs (0.12° each), taken by the servo once
+    per 20 ms output frame outside its 2 µs deadband, followed by an 8 Hz position loop limited to
+    600°/s. `step` returns the joint rate."""
+
+    LSB = math.radians(0.12)
+
+    def __init__(self) -> None:
+        self.cmd = self.sent = self.held = self.pos = self.rate = 0.0
+        self.next_send = self.next_frame = 0.0
+
+    def step(self, u: float, t: float) -> float:
+        self.cmd += u * DT
+        if t >= self.next_send:
+            self.sent = round(self.cmd / self.LSB) * self.LSB
+            self.next_send += 1.0 / 25.0
+        if t >= self.next_frame:
+            if abs(self.sent - self.held) >= 2 * self.LSB:
+                self.held = self.sent
+            self.next_frame += 1.0 / 50.0
+        lim = math.radians(600.0)
+        want = max(-lim, min(lim, 2 * math.pi * 8.0 * (self.held - self.pos)))
+        self.rate += (want - self.rate) * (1 - math.exp(-DT * 2 * math.pi * 60.0))
+        self.pos += self.rate * DT
+        return self.rate
+
+
+def test_servo_path_is_identified_in_its_band_and_its_design_holds_in_the_sampled_loop() -> None:
+    rng = np.random.default_rng(1)
+    path = _ServoPath()
+    exp = tuning.FrequencyResponseExperiment("pitch", _DefaultStab(), freqs_hz=tuning.experiment_freqs(25.0))
+    t, u = 0.0, 0.0
+    while not exp.done:
+        rate = path.step(u, t) + math.radians(0.3) * rng.standard_normal()
+        u = exp.update(ImuSample(t, (0.0, rate, 0.0), (0.0, 0.0, -9.81)), None, None,  # type: ignore[arg-type]
+                       (path.cmd, 0.0)).pitch_joint_rate_rad_s  # the backend reports commanded angles
+        t += DT
+    model = tuning.check_model("pitch", tuning.fit_plant(exp.result()))
+    assert 0.010 < model.time_constant_s < 0.035 and 0.012 < model.delay_s < 0.060  # 1/(2π·8 Hz), the holds
+    d = tuning.design_gains({"pitch": model})
+    g, predicted = d.gains["pitch"], d.per_axis["pitch"]
+    assert predicted.phase_margin_deg >= 45.0 and predicted.gain_margin_db >= 6.0
+    # the ODrive's gains have no margin on this path (with them the sampled loop below diverges)
+    assert not tuning.margins(model, tuning.Gains.from_config(config.default_config()["stabilizer"], "pitch")).stable
+    # the cascaded loop of the stabilizer around the sampled path, against a 1 Hz carrier sway: the
+    # camera's angle error over the sway is the predicted isolation (within 3 dB), and it stays bounded
+    path = _ServoPath()
+    w = 2 * math.pi * 1.0
+    angle = integ = 0.0
+    err_sq = sway_sq = 0.0
+    t = 0.0
+    while t < 12.0:
+        carrier_rate = math.radians(10.0) * w * math.cos(w * t)
+        rate = carrier_rate + path.rate
+        angle += rate * DT
+        rate_ref = -g.angle_gain_per_s * angle
+        e = rate_ref - rate
+        u = -carrier_rate + rate_ref + g.rate_p_gain * e + integ  # with the autopilot's rates as feedforward
+        integ += g.rate_i_gain_per_s * e * DT
+        path.step(u, t)
+        if t > 4.0:
+            err_sq += angle**2
+            sway_sq += (math.radians(10.0) * math.sin(w * t)) ** 2
+        t += DT
+    assert abs(angle) < math.radians(5.0)
+    measured_db = 10 * math.log10(err_sq / sway_sq)
+    # feedforward removes most of the sway: the loop's own isolation is the bound the design states
+    assert measured_db <= predicted.isolation_db + 3.0, (measured_db, predicted.isolation_db)
+
+
+@pytest.mark.slow
+def test_tune_sim_on_the_servo_path_writes_per_axis_gains_that_keep_the_margins(tmp_path: Path) -> None:
+    f = tmp_path / "servo.yaml"
+    f.write_text("motors:\n  backend: ardupilot-servo\n")
+    r = run_cli("tune", "--sim", "--inertia", "3", "--config", str(f), "--json", "--yes", "--no-step", timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert all(p["fit_error"] < tuning.MAX_FIT_ERROR for p in out["plant"].values())
+    assert max(out["response"]["pitch"]["freqs_hz"]) <= 25.0 / 3.0  # the servo path's band
+    for axis, m in out["tuned_margins"].items():
+        assert m["phase_margin_deg"] >= 45.0 and m["gain_margin_db"] >= 6.0, (axis, m)
+    cfg = config.load(f)  # what was written loads (and `config --check` accepts it)
+    assert run_cli("config", "--check", str(f)).returncode == 0
+    tuned = tuning.gains_from_config(cfg["stabilizer"])
+    assert tuning.gains_config(tuned) == out["tuned"]
+    plant = scaled_plant(inertia=3.0)
+    hand = config.load(None) | {"motors": cfg["motors"]}
+    from mavgimbal.motors import SERVO_GAINS
+
+    hand["stabilizer"] = {**hand["stabilizer"], **SERVO_GAINS}
+    iso, iso_hand = measured_isolation_db(cfg, plant, "pitch"), measured_isolation_db(hand, plant, "pitch")
+    assert iso <= iso_hand + 3.0, (iso, iso_hand)
+    assert iso < -10.0, iso
