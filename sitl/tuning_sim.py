@@ -53,9 +53,12 @@ def measured_isolation_db(cfg: dict[str, Any], plant: PlantParams | None = None,
                           freq_hz: float = 1.0, amplitude_deg: float = 10.0, duration_s: float = 8.0,
                           seed: int = 0) -> float:
     """Line-of-sight error over carrier motion for a sinusoidal carrier sway about `axis`, in dB (the
-    whole product in the loop, feedforward from the simulated autopilot's rates included)."""
+    whole product in the loop, feedforward from the simulated autopilot's rates included). For yaw the
+    camera holds an earth heading (yaw lock): in the vehicle frame it is meant to turn with the carrier,
+    and its error there would measure following, not isolation."""
     sim = Simulation(SimOptions(scenario="still", duration_s=duration_s, seed=seed, config=cfg, plant=plant,
-                                sways=[(axis, amplitude_deg, freq_hz)], settle_s=3.0))
+                                sways=[(axis, amplitude_deg, freq_hz)], settle_s=3.0,
+                                yaw_earth=True if axis == "yaw" else None))
     try:
         summary = sim.run()
     finally:
