@@ -2,7 +2,8 @@
 
 **Experiment** (`FrequencyResponseExperiment`): the app runs as always, with this object in the
 stabilizer's place for a few seconds per axis. It commands the axis' joint rate as a stepped sine —
-at each of `EXPERIMENT_FREQS_HZ`, one period to settle, then whole periods measured — whose angle
+at each frequency of the band (`experiment_freqs`), one period to settle, then whole periods
+measured — whose angle
 amplitude is `amplitude_deg` (±3°) and whose rate amplitude is capped at `max_rate_dps`, plus a weak
 hold on the joint angle so the axis does not wander. The gyro's rate about the axis (pitch frame y
 for pitch, z for yaw at pitch 0) is demodulated against the command at each frequency (a lock-in:
@@ -10,10 +11,25 @@ for pitch, z for yaw at pitch 0) is demodulated against the command at each freq
 stabilizer's joint-rate command and its gyro: motor backend, the driver's velocity loop, the frame's
 inertia and friction, the IMU's filter and the loop's delays.
 
+The band is the motor path's: up to a third of the rate at which the backend commands its driver
+(the response above that is the command's zero-order hold and aliasing, not the plant), at most 80 Hz,
+down to 1/90 of the top (at least 0.5 Hz). The ODrive (409.6 commands/s) gets 1–80 Hz; the servo
+backends (25 command batches/s through the autopilot) get 0.5–7 Hz.
+
 **Model** (`PlantModel`): G(s) = K·e^{−sL} / (1 + sT), fitted to the measured response (least squares on
-the complex ratio). T is the inertia as the velocity loop sees it (J / k_v, the driver's velocity gain
-k_v in N m s/rad turns it into kg m²), 1 − K the share of the command lost to viscous friction and
-drag (Coulomb friction shows as a low-frequency gain below 1 as well), L the delay.
+the complex ratio). On a velocity-controlled drive (ODrive) T is the inertia as the velocity loop sees
+it (J / k_v, the driver's velocity gain k_v in N m s/rad turns it into kg m²), 1 − K the share of the
+command lost to viscous friction and drag (Coulomb friction shows as a low-frequency gain below 1 as
+well), L the delay.
+
+On the servo path the same loop structure holds — the servo backend integrates the stabilizer's
+joint-rate command into the commanded joint angle (motors/servo.py) — and the plant from rate command
+to gyro rate is the position servo itself, d/dt ∘ servo ∘ ∫: T is its position loop (a proportional
+loop of gain k_pos is the lag 1/(1 + s/k_pos); its speed and torque limits are not reached at the
+experiment's amplitude), L the command's hold — half the send period (25 Hz: 20 ms) plus half the
+output frame (50 Hz: 10 ms), the zero-order holds of sampled commands — plus the link's latency; the
+whole-µs resolution and the servo's deadband (a few µs) show as a low-frequency gain slightly below 1
+and extra phase, which the margins cover.
 
 **Control law** (stabilizer module doc): cmd = ω_ref + C(s)·(ω_ref − ω), C = kp + ki/s, and
 ω_ref = ka·(θ_ref − θ) (+ the shaped rate). Broken at the joint-rate command, the loop is
@@ -23,11 +39,11 @@ drag (Coulomb friction shows as a low-frequency gain below 1 as well), L the del
 and the carrier's motion reaches the camera through S = 1/(1 + L) (without the autopilot's rate
 feedforward, which only helps): the isolation at 1 Hz is |S(j2π)| in dB.
 
-**Design** (`design_gains`): the gains are shared by both axes (one set in the config), so they are
-chosen on both identified models at once: of a grid of (ka, kp, ki), those whose loop has at least
-`phase_margin_deg` and `gain_margin_db` on every axis, the one with the best worst-axis isolation at
-1 Hz. The margins are the classical ones of L (phase margin at each gain crossover, gain margin at each
-phase crossover of −180°), computed on a fine frequency grid.
+**Design** (`design_gains`): each axis has its own gains (`stabilizer.pitch_*`, `stabilizer.yaw_*`),
+chosen on its own identified model: of a grid of (ka, kp, ki), those whose loop has at least
+`phase_margin_deg` and `gain_margin_db`, the one with the best isolation at 1 Hz. The margins are the
+classical ones of L (phase margin at each gain crossover, gain margin at each phase crossover of
+−180°), computed on a fine frequency grid.
 """
 
 from __future__ import annotations
@@ -44,6 +60,27 @@ from mavgimbal.motors import MotorCommand, MotorState
 from mavgimbal.types import CarrierState, GimbalDeviceError, GimbalSetpoint, GimbalState, ImuSample
 
 EXPERIMENT_FREQS_HZ: tuple[float, ...] = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 14.0, 20.0, 28.0, 40.0, 56.0, 80.0)
+_BAND_GRID_HZ: tuple[float, ...] = (0.5, 0.7) + EXPERIMENT_FREQS_HZ
+MAX_EXPERIMENT_HZ = 80.0
+
+
+def experiment_freqs(command_rate_hz: float | None) -> tuple[float, ...]:
+    """The identification band for a backend that commands its driver `command_rate_hz` times a second
+    (module doc); None: unknown, the full band."""
+    top = MAX_EXPERIMENT_HZ if command_rate_hz is None else min(MAX_EXPERIMENT_HZ, command_rate_hz / 3.0)
+    low = max(0.5, top / 90.0)
+    band = tuple(f for f in _BAND_GRID_HZ if low <= f <= top + 1e-9)
+    if len(band) < 5:
+        raise ValueError(f"a motor path commanded {command_rate_hz:g} times a second is too slow to identify "
+                         "(at least 15 commands/s are needed)")
+    return band
+
+
+def command_rate_hz(motors: Any) -> float | None:
+    """How often the app's motor backend commands its driver (its `describe()`), None if it does not say."""
+    describe = getattr(motors, "describe", None)
+    rate = describe().get("command_rate_hz") if describe is not None else None
+    return float(rate) if isinstance(rate, int | float) and math.isfinite(rate) and rate > 0 else None
 AXES = ("pitch", "yaw")
 ISOLATION_HZ = 1.0
 
@@ -161,8 +198,8 @@ class PlantModel:
 
     def describe(self) -> str:
         return (f"gain {self.gain:.3f} (friction/drag loses {100 * (1 - self.gain):.1f} % of the command), "
-                f"inertia as time constant J/k_v {1000 * self.time_constant_s:.2f} ms "
-                f"(velocity-loop bandwidth {1 / (2 * math.pi * self.time_constant_s):.1f} Hz), "
+                f"time constant {1000 * self.time_constant_s:.2f} ms (the drive's velocity loop J/k_v, or a "
+                f"servo's position loop: {1 / (2 * math.pi * self.time_constant_s):.1f} Hz), "
                 f"delay {1000 * self.delay_s:.2f} ms (fit error {100 * self.fit_error:.1f} %)")
 
 
@@ -184,10 +221,13 @@ def fit_plant(resp: AxisResponse) -> PlantModel:
         return np.concatenate([r.real, r.imag])
 
     best = None
-    for t0 in (0.001, 0.003, 0.01, 0.03):
-        sol = least_squares(residual, x0=[float(np.abs(h[0])), t0, 0.002], bounds=([0.05, 1e-5, 0.0], [5.0, 1.0, 0.05]))
-        if best is None or sol.cost < best.cost:
-            best = sol
+    # starts from a fast drive's (ms) to a servo's (tens of ms); a delay beyond 0.2 s is no gimbal's
+    for t0 in (0.001, 0.003, 0.01, 0.03, 0.1):
+        for l0 in (0.002, 0.02):
+            sol = least_squares(residual, x0=[float(np.abs(h[0])), t0, l0],
+                                bounds=([0.05, 1e-5, 0.0], [5.0, 1.0, 0.2]))
+            if best is None or sol.cost < best.cost:
+                best = sol
     assert best is not None
     x = best.x
     err = float(np.sqrt(np.mean(np.abs((PlantModel(*x).response(w) - h) / np.abs(h)) ** 2)))
@@ -199,13 +239,12 @@ MAX_FIT_ERROR = 0.35  # a worse fit is not the plant the design assumes: no gain
 
 def check_model(axis: str, model: PlantModel) -> PlantModel:
     """Refuse to design on a model that does not describe the measured response (RuntimeError): gains
-    from it could be unstable. A motor path much slower than the experiment's band (hobby servos
-    through the autopilot) or a resonant frame gives such a response."""
+    from it could be unstable. A resonant frame, a slipping or saturating drive, or a carrier that moved
+    give such a response."""
     if not model.fit_error <= MAX_FIT_ERROR:
         raise RuntimeError(f"{axis}: the measured response does not fit a lag + delay (fit error "
-                           f"{100 * model.fit_error:.0f} % > {100 * MAX_FIT_ERROR:.0f} %): the motor path is "
-                           "slower than the experiment's 1-80 Hz, or the frame resonates; not tuned, keep the "
-                           "backend's default gains")
+                           f"{100 * model.fit_error:.0f} % > {100 * MAX_FIT_ERROR:.0f} %): the frame resonates, "
+                           "the drive saturates or the carrier moved; not tuned, keep the backend's default gains")
     return model
 
 
@@ -214,20 +253,42 @@ def check_model(axis: str, model: PlantModel) -> PlantModel:
 
 @dataclass(frozen=True)
 class Gains:
+    """One axis' gains (the stabilizer's `<axis>_angle_gain_per_s`, `<axis>_rate_p_gain`,
+    `<axis>_rate_i_gain_per_s`)."""
+
     angle_gain_per_s: float
     rate_p_gain: float
     rate_i_gain_per_s: float
 
     @classmethod
-    def from_config(cls, stabilizer_cfg: dict[str, Any]) -> Gains:
-        return cls(stabilizer_cfg["angle_gain_per_s"], stabilizer_cfg["rate_p_gain"],
-                   stabilizer_cfg["rate_i_gain_per_s"])
+    def from_config(cls, stabilizer_cfg: dict[str, Any], axis: str) -> Gains:
+        return cls(stabilizer_cfg[f"{axis}_angle_gain_per_s"], stabilizer_cfg[f"{axis}_rate_p_gain"],
+                   stabilizer_cfg[f"{axis}_rate_i_gain_per_s"])
 
-    def as_config(self) -> dict[str, float]:
-        return {"angle_gain_per_s": round(self.angle_gain_per_s, 3), "rate_p_gain": round(self.rate_p_gain, 4),
-                "rate_i_gain_per_s": round(self.rate_i_gain_per_s, 2)}
+    def as_config(self, axis: str) -> dict[str, float]:
+        return {f"{axis}_angle_gain_per_s": round(self.angle_gain_per_s, 3),
+                f"{axis}_rate_p_gain": round(self.rate_p_gain, 4),
+                f"{axis}_rate_i_gain_per_s": round(self.rate_i_gain_per_s, 2)}
+
+    def describe(self) -> str:
+        return (f"angle {self.angle_gain_per_s:.4g}/s, rate P {self.rate_p_gain:.4g}, "
+                f"rate I {self.rate_i_gain_per_s:.4g}/s")
 
 
+def gains_from_config(stabilizer_cfg: dict[str, Any]) -> dict[str, Gains]:
+    """Both axes' gains of a `stabilizer` config section."""
+    return {axis: Gains.from_config(stabilizer_cfg, axis) for axis in AXES}
+
+
+def gains_config(gains: dict[str, Gains]) -> dict[str, float]:
+    """The `stabilizer` keys of per-axis gains (rounded as written to a config file)."""
+    out: dict[str, float] = {}
+    for axis, g in gains.items():
+        out.update(g.as_config(axis))
+    return out
+
+
+ISOLATION_TIE_DB = 0.5  # design: isolation this close to the best counts as equal
 W_GRID = 2 * np.pi * np.logspace(-1.5, 2.6, 1500)  # 0.03 .. 400 Hz (the loop runs at 819.2 Hz)
 
 
@@ -280,38 +341,49 @@ def margins(model: PlantModel, g: Gains, w: np.ndarray = W_GRID) -> Margins:
 
 @dataclass(frozen=True)
 class Design:
-    gains: Gains
+    gains: dict[str, Gains]  # per axis
     per_axis: dict[str, Margins]
     phase_margin_deg: float  # required
     gain_margin_db: float
     candidates: int = 0
 
 
-def design_gains(models: dict[str, PlantModel], phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
-                 max_rate_p: float = 20.0, max_rate_i: float = 2000.0, max_angle: float = 100.0) -> Design:
-    """The gains with the best worst-axis isolation at 1 Hz whose loops keep the margins (module doc)."""
-    best: tuple[float, Gains, dict[str, Margins]] | None = None
+def design_axis(axis: str, model: PlantModel, phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
+                max_rate_p: float = 20.0, max_rate_i: float = 2000.0,
+                max_angle: float = 100.0) -> tuple[Gains, Margins, int]:
+    """The gains with the best isolation at 1 Hz whose loop on `model` keeps the margins (module doc);
+    of those within `ISOLATION_TIE_DB` of the best, the stiffest angle loop (the isolation hardly depends
+    on it, the pointing speed does). ValueError if none keeps the margins. Returns the gains, their
+    margins and the number of candidates tried."""
+    feasible: list[tuple[float, Gains, Margins]] = []
     n = 0
     for kp in np.geomspace(0.05, max_rate_p, 28):
+        # ki and ka scaled by the loop's own crossover ~ kp·K/T, at most the delay's 1/L
+        wc = min(kp * model.gain / max(model.time_constant_s, 1e-4), 1.0 / max(model.delay_s, 1e-4))
         for ratio in (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0):  # ki/kp as a share of the crossover (rad/s)
             for ka_share in (0.05, 0.1, 0.15, 0.2, 0.3, 0.4):
-                # ki and ka scaled by the loop's own crossover ~ kp·K/T (model of the fastest axis)
-                wc = min(kp * m.gain / max(m.time_constant_s, 1e-4) for m in models.values())
-                wc = min(wc, 1.0 / max(max(m.delay_s for m in models.values()), 1e-4))
-                ki = min(kp * ratio * wc, max_rate_i)
-                ka = min(ka_share * wc, max_angle)
-                g = Gains(float(ka), float(kp), float(ki))
-                ms = {axis: margins(m, g) for axis, m in models.items()}
+                g = Gains(float(min(ka_share * wc, max_angle)), float(kp), float(min(kp * ratio * wc, max_rate_i)))
+                m = margins(model, g)
                 n += 1
-                if all(x.phase_margin_deg >= phase_margin_deg and x.gain_margin_db >= gain_margin_db
-                       for x in ms.values()):
-                    worst = max(x.isolation_db for x in ms.values())
-                    if best is None or worst < best[0]:
-                        best = (worst, g, ms)
-    if best is None:
-        raise ValueError(f"no gains keep {phase_margin_deg:g}° phase and {gain_margin_db:g} dB gain margin on "
-                         "the identified plant (is the delay very long, or the response measured wrongly?)")
-    return Design(best[1], best[2], phase_margin_deg, gain_margin_db, n)
+                if m.phase_margin_deg >= phase_margin_deg and m.gain_margin_db >= gain_margin_db:
+                    feasible.append((m.isolation_db, g, m))
+    if not feasible:
+        raise ValueError(f"{axis}: no gains keep {phase_margin_deg:g}° phase and {gain_margin_db:g} dB gain margin "
+                         "on the identified plant (is the delay very long, or the response measured wrongly?)")
+    best_db = min(x[0] for x in feasible)
+    _, g, m = max((x for x in feasible if x[0] <= best_db + ISOLATION_TIE_DB),
+                  key=lambda x: (x[1].angle_gain_per_s, -x[0]))
+    return g, m, n
+
+
+def design_gains(models: dict[str, PlantModel], phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
+                 **limits: float) -> Design:
+    """Each axis' gains on its own model (`design_axis`)."""
+    gains, per_axis, n = {}, {}, 0
+    for axis, model in models.items():
+        gains[axis], per_axis[axis], k = design_axis(axis, model, phase_margin_deg, gain_margin_db, **limits)
+        n += k
+    return Design(gains, per_axis, phase_margin_deg, gain_margin_db, n)
 
 
 # ---------------------------------------------------------------- step responses
@@ -394,7 +466,7 @@ class TuneReport:
     responses: dict[str, AxisResponse] = field(default_factory=dict)
     models: dict[str, PlantModel] = field(default_factory=dict)
     design: Design | None = None
-    current: Gains | None = None
+    current: dict[str, Gains] = field(default_factory=dict)
     current_margins: dict[str, Margins] = field(default_factory=dict)
     predicted_step: dict[str, StepMetrics] = field(default_factory=dict)
     measured_step: dict[str, StepMetrics] = field(default_factory=dict)
@@ -413,9 +485,9 @@ class TuneReport:
             "response": {a: {"freqs_hz": list(r.freqs_hz), "gain_db": [20 * math.log10(abs(h)) for h in r.response],
                              "phase_deg": [math.degrees(cmath.phase(h)) for h in r.response]}
                          for a, r in self.responses.items()},
-            "current": None if self.current is None else self.current.as_config(),
+            "current": gains_config(self.current) if self.current else None,
             "current_margins": {a: m(x) for a, x in self.current_margins.items()},
-            "tuned": None if self.design is None else self.design.gains.as_config(),
+            "tuned": None if self.design is None else gains_config(self.design.gains),
             "tuned_margins": {} if self.design is None else {a: m(x) for a, x in self.design.per_axis.items()},
             "required": None if self.design is None else {"phase_margin_deg": self.design.phase_margin_deg,
                                                           "gain_margin_db": self.design.gain_margin_db},
@@ -481,7 +553,7 @@ def measure_step(app: Any, runner: AppRunner, axis: str, gains: Gains, step_deg:
 
     stab = app.stabilizer
     saved = _stabilizer_section(stab)
-    fast = {**saved, **gains.as_config(), f"{axis}_max_rate_dps": STEP_SLEW_DPS, f"{axis}_max_accel_dps2": 100000.0}
+    fast = {**saved, **gains.as_config(axis), f"{axis}_max_rate_dps": STEP_SLEW_DPS, f"{axis}_max_accel_dps2": 100000.0}
     stab.apply_config(fast)
     protocol = app.protocol
     hold = GimbalSetpoint(SetpointMode.ANGLE, pitch_rad=0.0, yaw_rad=0.0)
@@ -513,6 +585,11 @@ def measure_step(app: Any, runner: AppRunner, axis: str, gains: Gains, step_deg:
     return times, angles, start
 
 
+def experiment_seconds(app: Any) -> float:
+    """How long the identification of one axis takes on the app's motor path."""
+    return FrequencyResponseExperiment("pitch", None, freqs_hz=experiment_freqs(command_rate_hz(app.motors))).duration_s
+
+
 def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margin_deg: float = 45.0,
          gain_margin_db: float = 6.0, step_deg: float = 3.0, measure: bool = True) -> TuneReport:
     """Identify both axes, design the gains, predict and measure their step responses (module doc).
@@ -521,9 +598,10 @@ def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margi
     """
     report = TuneReport()
     stab = app.stabilizer
-    report.current = Gains(stab.p.angle_gain_per_s, stab.p.rate_p_gain, stab.p.rate_i_gain_per_s)
+    report.current = gains_from_config(_stabilizer_section(stab))
+    freqs = experiment_freqs(command_rate_hz(app.motors))
     for axis in AXES:
-        exp = FrequencyResponseExperiment(axis, stab, amplitude_deg=amplitude_deg)
+        exp = FrequencyResponseExperiment(axis, stab, amplitude_deg=amplitude_deg, freqs_hz=freqs)
         app.stabilizer = exp
         try:
             runner.run_until(lambda exp=exp: exp.done, exp.duration_s + 5.0)
@@ -538,13 +616,15 @@ def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margi
         report.responses[axis] = resp
         report.models[axis] = check_model(axis, fit_plant(resp))
     report.design = design_gains(report.models, phase_margin_deg, gain_margin_db)
-    report.current_margins = {a: margins(m, report.current) for a, m in report.models.items()}
-    g = report.design.gains
+    report.current_margins = {a: margins(m, report.current[a]) for a, m in report.models.items()}
     for axis, model in report.models.items():
-        t, y = predicted_step(model, g, step_deg, max_rate_dps=stab.p.max_rate_dps)
+        g = report.design.gains[axis]
+        # long enough to settle: a few periods of the crossover (a servo path's is a few Hz)
+        duration = max(0.6, 3.0 / report.design.per_axis[axis].crossover_hz)
+        t, y = predicted_step(model, g, step_deg, duration_s=duration, max_rate_dps=stab.p.max_rate_dps)
         report.predicted_step[axis] = step_metrics(t, y, 0.0, step_deg)
         if measure:
-            times, angles, start = measure_step(app, runner, axis, g, step_deg)
+            times, angles, start = measure_step(app, runner, axis, g, step_deg, duration_s=duration)
             report.measured_step[axis] = step_metrics(times, angles, start, start + step_deg)
     return report
 
@@ -557,20 +637,18 @@ def describe(report: TuneReport) -> str:
         state = "" if x.stable else "  UNSTABLE"
         return (f"phase margin {x.phase_margin_deg:.1f}°, gain margin {gm}, crossover {x.crossover_hz:.1f} Hz, "
                 f"isolation at 1 Hz {x.isolation_db:.1f} dB{state}")
-    if report.current is not None:
-        c = report.current
-        lines.append(f"current gains: angle {c.angle_gain_per_s:g}/s, rate P {c.rate_p_gain:g}, "
-                     f"rate I {c.rate_i_gain_per_s:g}/s")
+    if report.current:
+        lines.append("current gains:")
         for axis, x in report.current_margins.items():
-            lines.append(f"  {axis}: {m(x)}")
+            lines.append(f"  {axis}: {report.current[axis].describe()}")
+            lines.append(f"  {' ' * len(axis)}  {m(x)}")
     if report.design is not None:
         d = report.design
-        g = d.gains.as_config()
-        lines.append(f"tuned gains (>= {d.phase_margin_deg:g}° phase, >= {d.gain_margin_db:g} dB gain margin): "
-                     f"angle {g['angle_gain_per_s']:g}/s, rate P {g['rate_p_gain']:g}, "
-                     f"rate I {g['rate_i_gain_per_s']:g}/s")
+        lines.append(f"tuned gains (>= {d.phase_margin_deg:g}° phase, >= {d.gain_margin_db:g} dB gain margin):")
         for axis, x in d.per_axis.items():
-            lines.append(f"  {axis}: {m(x)}")
+            g = d.gains[axis]
+            lines.append(f"  {axis}: {g.describe()}")
+            lines.append(f"  {' ' * len(axis)}  {m(x)}")
     for axis, s in report.predicted_step.items():
         lines.append(f"{axis} step {s.target_deg:g}°: predicted {s.describe()}")
         if axis in report.measured_step:
