@@ -57,6 +57,9 @@ class SineAxis:
                 -self.amplitude_rad * w * w * math.sin(arg))
 
 
+_STILL = (0.0, 0.0, 0.0)  # angle, rate and acceleration of an axis without sines
+
+
 class EulerSwayMotion:
     """A carrier whose roll, pitch and yaw are each a sum of sines (zero sines: a still carrier).
 
@@ -82,9 +85,10 @@ class EulerSwayMotion:
         return a, da, dda
 
     def truth(self, t_s: float) -> CarrierTruth:
-        roll, droll, ddroll = self._sum(self.roll, t_s)
-        pitch, dpitch, ddpitch = self._sum(self.pitch, t_s)
-        yaw, dyaw, ddyaw = self._sum(self.yaw, t_s)
+        # (an axis without sines is still: most profiles sway one or two axes)
+        roll, droll, ddroll = self._sum(self.roll, t_s) if self.roll else _STILL
+        pitch, dpitch, ddpitch = self._sum(self.pitch, t_s) if self.pitch else _STILL
+        yaw, dyaw, ddyaw = self._sum(self.yaw, t_s) if self.yaw else _STILL
         sr, cr = math.sin(roll), math.cos(roll)
         sp, cp = math.sin(pitch), math.cos(pitch)
         rates = (droll - sp * dyaw, cr * dpitch + sr * cp * dyaw, -sr * dpitch + cr * cp * dyaw)

@@ -39,6 +39,7 @@ from operator import xor
 from typing import Any
 
 from mavgimbal.link import MemoryTransport
+from mavgimbal.motors.odrive import checksum
 
 TWO_PI = 2.0 * math.pi
 
@@ -252,6 +253,9 @@ class SimulatedOdrive:
         # any of \r \n ! ends a line; an over-long line is dropped up to its end
         pieces = data.replace(b"\r", b"\n").replace(b"!", b"\n").split(b"\n")
         rx = self._rx
+        cached = self._cache.get
+        garble = self.garble_share
+        counters = self.counters
         for piece in pieces[:-1]:
             if rx:
                 rx += piece
@@ -260,12 +264,12 @@ class SimulatedOdrive:
             else:
                 line = piece
             if self._reading and len(line) < MAX_LINE_LENGTH:
-                if self.garble_share and self._rng.random() < self.garble_share:
+                if garble and self._rng.random() < garble:
                     line = self._garble(line)
                 if line:
-                    action = self._cache.get(line)
+                    action = cached(line)
                     if action is not None:  # a request seen before (f, u, r lines repeat every batch)
-                        self.counters["lines"] += 1
+                        counters["lines"] += 1
                         action()
                     elif line[:2] == b"v " and self._fast_velocity(line):
                         pass
@@ -298,7 +302,7 @@ class SimulatedOdrive:
             return False
         value_text = line[4:star]
         tail = line[star + 1:]
-        if not tail.isdigit() or int(tail) != self._v_prefix_ck[n] ^ reduce(xor, value_text, 0):
+        if not tail.isdigit() or int(tail) != self._v_prefix_ck[n] ^ checksum(value_text):
             return False
         try:
             value = float(value_text)  # fails on a second number (feed-forward) or a ';' comment
@@ -315,7 +319,7 @@ class SimulatedOdrive:
         self._respond_bytes(text.encode("ascii"), with_checksum)
 
     def _respond_bytes(self, body: bytes, with_checksum: bool) -> None:
-        out = body + (b"*%d\r\n" % reduce(xor, body, 0) if with_checksum else b"\r\n")
+        out = body + (b"*%d\r\n" % checksum(body) if with_checksum else b"\r\n")
         if self.garble_share and self._rng.random() < self.garble_share:
             out = self._garble(out[:-2]) + b"\r\n"
         self.counters["replies"] += 1

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import collections
 import enum
+import functools
 import logging
 import math
 from collections.abc import Generator
@@ -150,8 +151,12 @@ def failure_flags_of(axis_error: int, motor_error: int = 0, encoder_error: int =
 # ---------------------------------------------------------------- line codec
 
 
+@functools.lru_cache(maxsize=256)
 def checksum(body: bytes) -> int:
-    """XOR of the bytes before the '*' (ODrive ASCII protocol: a GCode-compatible checksum)."""
+    """XOR of the bytes before the '*' (ODrive ASCII protocol: a GCode-compatible checksum).
+
+    Memoised (a pure function of the bytes): in simulation both ends of the line run in one process and
+    each line's checksum is made by its sender and checked by its receiver, the second for free."""
     return reduce(xor, body, 0)
 
 
