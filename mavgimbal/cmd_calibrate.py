@@ -1,4 +1,5 @@
-"""`mavgimbal calibrate`: gyro bias, accelerometer level, motor direction, joint zero (core: calibration.py)."""
+"""`mavgimbal calibrate`: gyro bias, accelerometer (level or six positions), motor direction, joint zeros (core:
+calibration.py; the simulated unit and person: sitl/calibration_sim.py)."""
 
 from __future__ import annotations
 
@@ -15,13 +16,25 @@ from mavgimbal.schema import ConfigError
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "calibrate", help="calibrate the IMU (gyro bias, level) and check the motors' directions",
-        description="Gyro bias by the ADIS16350's 30 s precision autonull (refused if the carrier moves), "
-        "accelerometer level offsets, a small move per axis that the IMU must see with the right sign, and "
-        "the pitch joint's zero. The part's offsets (and, with --config, a reversed servo) are written only "
-        "if every step passed.")
+        "calibrate", help="calibrate the IMU (gyro bias, level or six positions), the motors' directions and the "
+        "joint zeros",
+        description="Gyro bias by the ADIS16350's 30 s precision autonull (refused if the carrier moves); "
+        "accelerometer level offsets, or with --accel-6 offsets and scale from six positions (level, left, right, "
+        "nose down, nose up, back: each confirmed with Enter, or taken as soon as the gimbal is still there with "
+        "--yes); a small move per axis that the IMU must see with the right sign; the joints' encoder zeros "
+        "(ODrive: pitch from the accelerometer, yaw with the camera turned by hand along the nose). The part's "
+        "offsets, and the config changes (accelerometer scale, encoder zeros, a reversed motor) into --config, "
+        "are written only if every step passed.")
     p.add_argument("--config", metavar="FILE", help="YAML config; config changes are written to it")
-    p.add_argument("--sim", action="store_true", help="calibrate the simulated gimbal (same code, lockstep)")
+    p.add_argument("--accel-6", dest="accel_six", action="store_true",
+                   help="six-position accelerometer calibration (offsets and scale) instead of the level trim")
+    p.add_argument("--yes", action="store_true",
+                   help="no prompts: a position is taken once the gimbal is still in it; the yaw zero, which needs "
+                   "a person to point the camera, is skipped")
+    p.add_argument("--sim", action="store_true",
+                   help="calibrate the simulated gimbal (same code, lockstep): a unit with its own accelerometer and "
+                   "encoder errors (drawn from --seed), handled by a simulated person; without --config the config "
+                   "changes are shown, not written")
     p.add_argument("--seed", type=int, default=0, help="--sim: seed of the simulation (default 0)")
     p.add_argument("--scenario", default="still", metavar="NAME",
                    help="--sim: carrier motion (default still; a moving one shows the refusal)")
@@ -64,17 +77,26 @@ def run(args: argparse.Namespace) -> int:
         return report_config_error(exc)
     from mavgimbal import calibration
 
+    def say(text: str) -> None:
+        if not args.json:
+            print(text, file=sys.stderr)
+
     closers = []
+    world = None
+    operator: Any
     if args.sim:
+        from sitl.calibration_sim import CalibrationWorld, UnitErrors
         from sitl.scenarios import SCENARIOS
-        from sitl.tuning_sim import LockstepRunner, simulated_gimbal
 
         if args.scenario not in SCENARIOS:
             print(f"error: unknown scenario {args.scenario!r} (allowed: {', '.join(SCENARIOS)})", file=sys.stderr)
             return 2
-        sim = simulated_gimbal(cfg, seed=args.seed, scenario=args.scenario)
-        closers.append(sim.close)
-        app, runner = sim.app, LockstepRunner(sim)
+        world = CalibrationWorld(cfg, seed=args.seed, unit=UnitErrors.draw(args.seed), scenario=args.scenario)
+        closers.append(world.close)
+        app, runner = world.app, world.runner
+        operator = calibration.Unattended(say) if args.yes else world.operator()
+        if not args.yes:
+            operator.say = say
     else:
         from mavgimbal.hardware import HardwareMissing
         from mavgimbal.tuning import HardwareRunner
@@ -85,37 +107,54 @@ def run(args: argparse.Namespace) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 1
         closers.append(app.close)
+        operator = calibration.Unattended(say) if args.yes else calibration.TerminalOperator()
     tty = sys.stderr.isatty() and not args.json
-
-    def say(text: str) -> None:
-        if not args.json:
-            print(text, file=sys.stderr)
 
     try:
         report = calibration.calibrate(app, runner, say=say, progress=_bar if tty else None,
-                                       motors_config=cfg["motors"])
+                                       motors_config=cfg["motors"], accel_six=args.accel_six, operator=operator)
+        truth = world.truth() if world is not None else None
     except (RuntimeError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     finally:
         for close in closers:
             close()
+    out = report.as_dict()
+    if truth is not None:
+        out["sim_truth"] = truth  # what a perfect calibration of the simulated unit finds
     if report.passed and report.config_changes:
         if not args.config:
-            print("error: the config must change (" + ", ".join(f"{k} = {v}" for k, v in report.config_changes.items())
-                  + ") but no --config FILE was given", file=sys.stderr)
-            return 1
-        try:
-            write_config_changes(args.config, report.config_changes)
-        except (OSError, ConfigError) as exc:
-            print(f"error: config not written: {exc}", file=sys.stderr)
-            return 1
-        report.written.append(str(args.config))
+            if not args.sim:
+                print("error: the config must change (" + ", ".join(f"{k} = {v}" for k, v in
+                                                                    report.config_changes.items())
+                      + ") but no --config FILE was given", file=sys.stderr)
+                return 1
+        else:
+            try:
+                write_config_changes(args.config, report.config_changes)
+            except (OSError, ConfigError) as exc:
+                print(f"error: config not written: {exc}", file=sys.stderr)
+                return 1
+            report.written.append(str(args.config))
+            out["written"] = report.written
     if args.json:
-        print(json.dumps(report.as_dict(), allow_nan=False, default=str))
+        print(json.dumps(out, allow_nan=False, default=str))
     else:
         for s in report.steps:
-            print(f"{'ok  ' if s.passed else 'FAIL'} {s.name}: {s.detail}")
+            print(f"{'skip' if s.skipped else 'ok  ' if s.passed else 'FAIL'} {s.name}: {s.detail}")
+        if report.config_changes and not args.config:
+            print("config changes (not written: no --config): "
+                  + ", ".join(f"{k} = {v}" for k, v in report.config_changes.items()))
         print(("written: " + "; ".join(report.written)) if report.written else
               "nothing written (every step must pass)")
+        if truth is not None:
+            print("simulated unit (what a perfect calibration finds): "
+                  + ", ".join(f"{k} = {_fmt(v)}" for k, v in truth.items()))
     return 0 if report.passed else 1
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
+    return f"{v:.5f}" if isinstance(v, float) else str(v)

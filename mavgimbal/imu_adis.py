@@ -391,7 +391,8 @@ class Adis16350:
 
     def __init__(self, bus: SpiBus, clock: Clock, *, model: str = "adis16350",
                  max_spi_speed_hz: int = FAST_MAX_SCLK_HZ, startup_wait_s: float = 0.2,
-                 stale_timeout_s: float = 0.02) -> None:
+                 stale_timeout_s: float = 0.02,
+                 accel_scale: Sequence[float] = (1.0, 1.0, 1.0)) -> None:
         if model not in ACCEL_SCALE_G:
             raise AdisError(f"unknown model {model!r} (allowed: {', '.join(MODELS)})")
         if startup_wait_s < STARTUP_S:
@@ -412,6 +413,10 @@ class Adis16350:
         self.self_test_passed: bool | None = None
         self.self_test_conditions: tuple[str, ...] = ()
         self._accel_lsb_m_s2 = ACCEL_SCALE_G[model] * GRAVITY_M_S2
+        # the part has no scale register (ref §4.4: offsets only): the per-axis scale a six-position
+        # calibration found is applied here, to the output in SI units (offsets included)
+        self.accel_scale = _triple(float(x) for x in accel_scale)
+        self._accel_lsb_axes = tuple(self._accel_lsb_m_s2 * k for k in self.accel_scale)
         self._set_scales()
         self._sample_frames = [read_command(register(n).addr) for n in _SAMPLE_SET] + [0x0000]
         self._last_fresh_s = clock.now_s()
@@ -749,14 +754,14 @@ class Adis16350:
             if stuck is not None:
                 return ImuFault(now, ImuFaultKind.STUCK, stuck)
         g = self._gyro_lsb_rad_s
-        a = self._accel_lsb_m_s2
+        kx, ky, kz = self._accel_lsb_axes
         # ((x & 0x3FFF) ^ 0x2000) - 0x2000 is the 14-bit sign extension, inlined for speed
         return ImuSample(
             now,
             ((((gx & 0x3FFF) ^ 0x2000) - 0x2000) * g, (((gy & 0x3FFF) ^ 0x2000) - 0x2000) * g,
              (((gz & 0x3FFF) ^ 0x2000) - 0x2000) * g),
-            ((((ax & 0x3FFF) ^ 0x2000) - 0x2000) * a, (((ay & 0x3FFF) ^ 0x2000) - 0x2000) * a,
-             (((az & 0x3FFF) ^ 0x2000) - 0x2000) * a),
+            ((((ax & 0x3FFF) ^ 0x2000) - 0x2000) * kx, (((ay & 0x3FFF) ^ 0x2000) - 0x2000) * ky,
+             (((az & 0x3FFF) ^ 0x2000) - 0x2000) * kz),
             TEMP_ZERO_C + (((temp & 0x0FFF) ^ 0x0800) - 0x0800) * TEMP_SCALE_C,
             supply_v,
         )
@@ -847,7 +852,8 @@ def open_imu(bus: SpiBus, clock: Clock, imu_cfg: Mapping[str, Any]) -> tuple[Adi
     """
     c = {**{k: v.default for k, v in CONFIG.items()}, **imu_cfg}
     drv = Adis16350(bus, clock, model=c["model"], max_spi_speed_hz=c["spi_speed_hz"],
-                    startup_wait_s=c["startup_wait_s"], stale_timeout_s=c["stale_timeout_s"])
+                    startup_wait_s=c["startup_wait_s"], stale_timeout_s=c["stale_timeout_s"],
+                    accel_scale=c["accel_scale"])
     info = drv.initialize(c["sample_rate_hz"], c["filter_taps"], c["gyro_range_dps"],
                           reset=c["reset_on_start"], self_test=c["self_test"])
     return drv, info
@@ -873,7 +879,14 @@ CONFIG: dict[str, Key] = {
     "self_test": Key(True, "run the internal self-test at start-up; a failure is reported, not fatal"),
     "stale_timeout_s": Key(0.02, "ND clear for longer than this (and 3 sample periods) is NOT_RESPONDING",
                            float, min=0.002, max=10.0),
+    "accel_scale": Key([1.0, 1.0, 1.0], "accelerometer scale per axis (X, Y, Z), applied to the output in m/s²; "
+                       "`mavgimbal calibrate --accel-6` measures it (the part has no scale register)",
+                       list, item_kind=float, length=3),
 }
+
+# the accelerometer's sensitivity is 2.522 mg/LSB, min 2.471, max 2.572 (ref §5): a scale of the output
+# further than 5 % from 1 is a wrong measurement, not this part
+ACCEL_SCALE_RANGE = (0.95, 1.05)
 
 
 def validate(section_cfg: dict[str, Any], full_cfg: dict[str, Any]) -> list[str]:
@@ -888,4 +901,9 @@ def validate(section_cfg: dict[str, Any], full_cfg: dict[str, Any]) -> list[str]
         check_filter(section_cfg["filter_taps"], section_cfg["gyro_range_dps"])
     except ValueError as exc:
         problems.append(f"imu.filter_taps: {exc}")
+    lo, hi = ACCEL_SCALE_RANGE
+    for i, k in enumerate(section_cfg["accel_scale"]):
+        if not lo <= k <= hi:
+            problems.append(f"imu.accel_scale[{i}]: {k} is outside the part's plausible range "
+                            f"(allowed: numbers {lo} .. {hi})")
     return problems

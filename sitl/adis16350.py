@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -110,6 +111,12 @@ class ErrorModel:
     accel_turn_on_bias_mg: float = 0.7
     accel_bias_tc_mg_per_c: float = 4.0  # ADIS16350 (16355: 0.5)
     accel_sens_tc_ppm_per_c: float = 100.0  # ADIS16350 (16355: 40)
+    # This unit's own accelerometer errors, fixed for its life (not redrawn at power-up): the relative
+    # sensitivity error per axis (ref §5: 2.522 mg/LSB, min 2.471, max 2.572, so within about ±2 %) and
+    # a static offset per axis (mounting stress, the factory calibration's residual). Zero by default;
+    # the six-position calibration's checks inject them.
+    accel_scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    accel_offset_mg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @staticmethod
     def adis16355() -> ErrorModel:
@@ -300,7 +307,7 @@ class SimulatedAdis16350:
     def __init__(self, clock: Clock, seed: int = 0, *, model: str = "adis16350",
                  error_model: ErrorModel | None = None, self_test_duration_s: float = 0.030,
                  autonull_duration_s: float = 0.005, nd_scope: str = "register",
-                 powered_up_s: float | None = None, **error_model_kwargs: float) -> None:
+                 powered_up_s: float | None = None, **error_model_kwargs: Any) -> None:
         """`error_model_kwargs` override single `ErrorModel` fields (data-sheet defaults otherwise).
 
         `powered_up_s`: when the part was powered (default: now, so data starts 150 ms later).
@@ -562,7 +569,8 @@ class SimulatedAdis16350:
         e = self.errors
         dt = self.temperature_c - 25.0
         self._gyro_gain = 1.0 + e.gyro_sens_tc_ppm_per_c * 1e-6 * dt
-        self._accel_gain = 1.0 + e.accel_sens_tc_ppm_per_c * 1e-6 * dt
+        tc = 1.0 + e.accel_sens_tc_ppm_per_c * 1e-6 * dt
+        self._accel_gain = [tc * (1.0 + x) for x in e.accel_scale_error]
         gb = e.gyro_bias_tc_dps_per_c * dt + e.gyro_supply_dps_per_v * (self.supply_v - 5.0)
         ab = e.accel_bias_tc_mg_per_c * 1e-3 * dt
         msc = self._regs[_I_MSC]
@@ -573,7 +581,8 @@ class SimulatedAdis16350:
             stim_g -= GYRO_SELF_TEST_LSB * 0.07326
         stim_a = ACCEL_SELF_TEST_LSB * 2.522e-3 if msc & 0x0100 else 0.0
         self._gyro_bias_dps = [b + gb + stim_g for b in self._turn_on_gyro_dps]
-        self._accel_bias_g = [b + ab + stim_a for b in self._turn_on_accel_g]
+        self._accel_bias_g = [b + ab + stim_a + u * 1e-3 for b, u in zip(self._turn_on_accel_g, e.accel_offset_mg,
+                                                                            strict=True)]
         sup = self.supply_v
         self._cond_supply = (1 if sup < 4.75 else 0) | (2 if sup > 5.25 else 0)
         self._set_inputs()
@@ -584,7 +593,7 @@ class SimulatedAdis16350:
         gb, ab = self._gyro_bias_dps, self._accel_bias_g
         r, f = self._rate_dps, self._force_g
         self._x_clean = [r[0] * gg + gb[0], r[1] * gg + gb[1], r[2] * gg + gb[2],
-                         f[0] * ag + ab[0], f[1] * ag + ab[1], f[2] * ag + ab[2]]
+                         f[0] * ag[0] + ab[0], f[1] * ag[1] + ab[1], f[2] * ag[2] + ab[2]]
         slow = [self.temperature_c, self.temperature_c, self.temperature_c, self.supply_v,
                 min(max(self.aux_input_v, 0.0), 2.5)]
         if slow != self._x_slow:
@@ -1034,3 +1043,17 @@ class SimulatedAdis16350:
     def turn_on_bias_dps(self) -> tuple[float, float, float]:
         x, y, z = self._turn_on_gyro_dps
         return (x, y, z)
+
+    def replace_errors(self, **changes: Any) -> None:
+        """This part with other `ErrorModel` fields (another unit's accelerometer errors, say); the
+        inputs that depend on them are derived again. The noise drawn so far is kept."""
+        self._catch_up()
+        self.errors = ErrorModel(**{**self.errors.__dict__, **changes})
+        self._derive_inputs()
+
+    def accel_errors(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """This unit's accelerometer now: the gain per axis (output per true specific force) and the
+        bias per axis in g (turn-on, static offset, temperature), without the in-run drift."""
+        gx, gy, gz = self._accel_gain
+        bx, by, bz = self._accel_bias_g
+        return (gx, gy, gz), (bx, by, bz)

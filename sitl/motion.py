@@ -80,22 +80,82 @@ class EulerSwayMotion:
         return a, da, dda
 
     def truth(self, t_s: float) -> CarrierTruth:
-        roll, droll, ddroll = self._sum(self.roll, t_s)
-        pitch, dpitch, ddpitch = self._sum(self.pitch, t_s)
-        yaw, dyaw, ddyaw = self._sum(self.yaw, t_s)
-        sr, cr = math.sin(roll), math.cos(roll)
-        sp, cp = math.sin(pitch), math.cos(pitch)
-        rates = (droll - sp * dyaw, cr * dpitch + sr * cp * dyaw, -sr * dpitch + cr * cp * dyaw)
-        # time derivative of euler_rates_to_body, by the product rule
-        rate_dot = (
-            ddroll - cp * dpitch * dyaw - sp * ddyaw,
-            -sr * droll * dpitch + cr * ddpitch + cr * droll * cp * dyaw - sr * sp * dpitch * dyaw
-            + sr * cp * ddyaw,
-            -cr * droll * dpitch - sr * ddpitch - sr * droll * cp * dyaw - cr * sp * dpitch * dyaw
-            + cr * cp * ddyaw,
-        )
-        return CarrierTruth(t_s, roll, pitch, yaw + self.yaw0_rad, rates, rate_dot, (0.0, 0.0, 0.0))
+        return euler_truth(t_s, self._sum(self.roll, t_s), self._sum(self.pitch, t_s), self._sum(self.yaw, t_s),
+                           self.yaw0_rad)
+
+
+def euler_truth(t_s: float, roll_d: tuple[float, float, float], pitch_d: tuple[float, float, float],
+                yaw_d: tuple[float, float, float], yaw0_rad: float = 0.0) -> CarrierTruth:
+    """The carrier's truth from Z-Y-X Euler angles and their first and second time derivatives."""
+    roll, droll, ddroll = roll_d
+    pitch, dpitch, ddpitch = pitch_d
+    yaw, dyaw, ddyaw = yaw_d
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    rates = (droll - sp * dyaw, cr * dpitch + sr * cp * dyaw, -sr * dpitch + cr * cp * dyaw)
+    # time derivative of euler_rates_to_body, by the product rule
+    rate_dot = (
+        ddroll - cp * dpitch * dyaw - sp * ddyaw,
+        -sr * droll * dpitch + cr * ddpitch + cr * droll * cp * dyaw - sr * sp * dpitch * dyaw
+        + sr * cp * ddyaw,
+        -cr * droll * dpitch - sr * ddpitch - sr * droll * cp * dyaw - cr * sp * dpitch * dyaw
+        + cr * cp * ddyaw,
+    )
+    return CarrierTruth(t_s, roll, pitch, yaw + yaw0_rad, rates, rate_dot, (0.0, 0.0, 0.0))
 
 
 def still(yaw0_rad: float = 0.0) -> EulerSwayMotion:
     return EulerSwayMotion("still", yaw0_rad=yaw0_rad)
+
+
+def _quintic(tau: float) -> tuple[float, float, float]:
+    """The minimum-jerk profile 10τ³ − 15τ⁴ + 6τ⁵ and its first two derivatives (τ in 0..1): a move
+    that starts and ends at rest with no step in acceleration."""
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0
+    if tau >= 1.0:
+        return 1.0, 0.0, 0.0
+    t2 = tau * tau
+    return (t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2), 30.0 * t2 * (1.0 - tau) ** 2,
+            60.0 * tau - 180.0 * t2 + 120.0 * t2 * tau)
+
+
+class HandledMotion:
+    """The carrier in a person's hands: at rest in an attitude until `move_to` turns it to another one
+    (the Euler angles along a minimum-jerk profile, so the sensors see a real, smooth rotation).
+
+    Moves run one after the other; a move starts `delay_s` after the present (the last time `truth`
+    was asked for) or when the one before it ends, whichever is later."""
+
+    name = "handled"
+
+    def __init__(self, roll_rad: float = 0.0, pitch_rad: float = 0.0, yaw_rad: float = 0.0) -> None:
+        self._from = (roll_rad, pitch_rad, yaw_rad)
+        self._to = self._from
+        self._t0_s = 0.0
+        self._duration_s = 1.0
+        self._now_s = 0.0
+        self._queue: list[tuple[float, tuple[float, float, float], float]] = []
+
+    def move_to(self, roll_rad: float, pitch_rad: float, yaw_rad: float, duration_s: float,
+                delay_s: float = 0.0) -> float:
+        """Queue a turn to the attitude; returns how long from the present until it is there."""
+        end = self._queue[-1][0] + self._queue[-1][2] if self._queue else self._t0_s + self._duration_s
+        start = max(self._now_s + delay_s, end)
+        d = max(duration_s, 1e-3)
+        self._queue.append((start, (roll_rad, pitch_rad, yaw_rad), d))
+        return start + d - self._now_s
+
+    def moving(self) -> bool:
+        return bool(self._queue) or (self._now_s < self._t0_s + self._duration_s and self._from != self._to)
+
+    def truth(self, t_s: float) -> CarrierTruth:
+        self._now_s = t_s
+        while self._queue and self._queue[0][0] <= t_s:
+            start, to, d = self._queue.pop(0)
+            self._from, self._to, self._t0_s, self._duration_s = self._to, to, start, d
+        d = self._duration_s
+        h, dh, ddh = _quintic((t_s - self._t0_s) / d)
+        axes = [(a + (b - a) * h, (b - a) * dh / d, (b - a) * ddh / (d * d))
+                for a, b in zip(self._from, self._to, strict=True)]
+        return euler_truth(t_s, axes[0], axes[1], axes[2])
