@@ -17,10 +17,11 @@ between moves. Where a person must act (turn the gimbal, point the camera) the s
      the camera has "level".
    * **six positions** (`accel_six=True`, ArduPilot's accelerometer calibration order: level, left
      side down, right side down, nose down, nose up, on its back). In each, once the operator confirms
-     and the gimbal is still with the expected axis vertical, `POSITION_S` of means. The model is the
+     and the gimbal is still with the expected axis vertical, `POSITION_S` of means; then level again
+     (a seventh mean: the fit is overdetermined and its residual meaningful). The model is the
      part's own: output = s·f + c per axis (sensitivity error s, offset c; the data sheet has no
      cross-axis term to fit at ±0.5° misalignment); `fit_six_positions` solves it by least squares on
-     |(m − c)/s| = g over the six means (Gauss-Newton, axis-aligned ellipsoid), which does not need
+     |(m − c)/s| = g over the means (Gauss-Newton, axis-aligned ellipsoid), which does not need
      the positions to be exact. Checked: every position still, within `POSITION_TOLERANCE_DEG` of its
      axis, about 1 g, the fit's residual below `MAX_FIT_RESIDUAL_M_S2`, every scale within
      `imu_adis.ACCEL_SCALE_RANGE`. The offsets go to the part's offset registers, the scale (the
@@ -95,6 +96,9 @@ SIX_POSITIONS: tuple[tuple[str, str, int, int], ...] = (
     ("nose_up", "nose up (the camera looking at the sky)", 0, +1),
     ("back", "on its back (upside down)", 2, +1),
 )
+# ... and level again at the end: the steps after it need the vehicle level, and a seventh mean makes the
+# fit overdetermined, so its residual says whether the part and the positions agree (a move, a drift)
+LEVEL_AGAIN = ("level_again", "level again, upright", 2, -1)
 
 
 @dataclass
@@ -324,7 +328,7 @@ class SixPositionFit:
 
 def fit_six_positions(means_m_s2: Sequence[Sequence[float]], g_m_s2: float = GRAVITY_M_S2,
                       iterations: int = 20) -> SixPositionFit:
-    """Offset and sensitivity per axis from still means in different attitudes (module doc, step 2):
+    """Offset and sensitivity per axis from still means in six or more attitudes (module doc, step 2):
     least squares on r_p = |(m_p − c) / s| − g by Gauss-Newton, started from each axis' extremes
     (c = (max + min)/2, s = (max − min)/2g), the axis-aligned ellipsoid of ArduPilot's AccelCalibrator."""
     m = np.asarray(means_m_s2, dtype=float)
@@ -476,8 +480,10 @@ def _accel_six(ses: _Session, old_acc: tuple[float, ...], scale: tuple[float, ..
     ses.say("accelerometer, six positions: put the vehicle (gimbal attached, motors holding) in each position "
             "and keep it still there")
     means: list[tuple[float, ...]] = []
-    for name, text, axis, sign in SIX_POSITIONS:
-        wait = ses.await_operator(f"accel6:{name}", f"position {len(means) + 1}/6: {text}", (axis, sign))
+    positions = (*SIX_POSITIONS, LEVEL_AGAIN)
+    for name, text, axis, sign in positions:
+        wait = ses.await_operator(f"accel6:{name}", f"position {len(means) + 1}/{len(positions)}: {text}",
+                                  (axis, sign))
         if not wait.ready:
             seen = ", ".join(f"{x:+.2f}" for x in wait.last_accel)
             why = (f"position {name}: the accelerometer reads ({seen}) m/s², not {text}" if wait.misplaced else
@@ -504,17 +510,13 @@ def _accel_six(ses: _Session, old_acc: tuple[float, ...], scale: tuple[float, ..
                 {"position": name, "accel_mean_m_s2": list(mean)}))
             return None
         means.append(mean)
-    wait = ses.await_operator("accel6:level", "done: put the vehicle back level, upright", (2, -1))
-    if not wait.ready:
-        ses.rep.steps.append(StepResult("accel_6", False, "the vehicle was not put back level", {}))
-        return None
     # the fit works on the driver's output before the configured scale (the part's own output)
     raw = [tuple(m[i] / scale[i] for i in range(3)) for m in means]
     fit = fit_six_positions(raw)
     new_scale = fit.scale
     new_offsets = tuple(old_acc[i] - fit.offset_m_s2[i] for i in range(3))
     lo, hi = ACCEL_SCALE_RANGE
-    values = {"positions": [n for n, *_ in SIX_POSITIONS], "accel_means_m_s2": [list(m) for m in means],
+    values = {"positions": [n for n, *_ in positions], "accel_means_m_s2": [list(m) for m in means],
               "accel_offsets_m_s2": list(new_offsets), "accel_scale": list(new_scale),
               "fit_residual_m_s2": fit.residual_rms_m_s2, "fit_rank": fit.rank}
     problem = None

@@ -37,6 +37,7 @@ POSITION_ATTITUDES_DEG: dict[str, tuple[float, float, float]] = {
     "nose_down": (0.0, -90.0, 0.0),
     "nose_up": (0.0, 90.0, 0.0),
     "back": (180.0, 0.0, 0.0),
+    "level_again": (0.0, 0.0, 0.0),
 }
 TURN_S = 2.5  # how long the person takes to turn the vehicle into a position
 LET_GO_S = 0.3  # ... and from there to confirming
