@@ -24,7 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "default (faster than real time, reproducible from --seed); --realtime runs in wall-clock time "
         "with the autopilot on loopback UDP and a ground-station endpoint open. --autopilot CONNECTION puts "
         "the simulated gimbal behind a real autopilot (SITL or a flight controller on the bench): the "
-        "carrier moves as that autopilot reports, see docs/bench_bringup.md.",
+        "carrier moves as that autopilot reports, see docs/bench_bringup.md. In every mode the configured "
+        "motors.backend runs on its simulated line (--motors).",
         epilog="scenarios: " + "; ".join(f"{n}: {s.description}" for n, s in SCENARIOS.items()))
     p.add_argument("--duration", type=float, default=30.0, metavar="S", help="simulated seconds (default 30)")
     p.add_argument("--scenario", default=None, choices=sorted(SCENARIOS), metavar="NAME",
@@ -53,6 +54,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--autopilot-wait", type=float, default=10.0, metavar="S",
                    help="with --autopilot: give up (exit 1) when no autopilot has been heard after this long "
                    "(default 10 s)")
+    p.add_argument("--motors", choices=("wire", "ideal"), default="wire",
+                   help="wire (default): the configured motors.backend on its simulated line, as run drives "
+                   "the hardware (the ODrive backend speaking ASCII to the simulated ODrive; the servo "
+                   "backends through the simulated autopilot's servo outputs); ideal: the plant's ideal "
+                   "velocity-loop drivers, no backend, to compare against")
     p.add_argument("--config", metavar="FILE", help="YAML config (see: mavgimbal config --default)")
     p.set_defaults(func=run)
 
@@ -75,9 +81,13 @@ def _readable(summary: dict[str, Any]) -> str:
     cmd = summary["command"]
     source = ("--pitch/--yaw through the simulated ground station" if cmd["source"] == "options"
               else "what the gimbal protocol holds")
+    motors = summary["motors"]
+    rate = motors.get("command_rate_hz")
     lines = [
         f"scenario {summary['scenario']}  seed {summary['seed']}  "
         f"{'real time' if summary['realtime'] else 'lockstep'}",
+        f"motors: {motors['backend']}" + (f" at {rate:g} Hz" if rate else "") + f"; line: {motors['sim_line']}"
+        + (f" ({motors['phase']}: {motors['reason']})" if "phase" in motors else ""),
         f"simulated {summary['simulated_s']:.2f} s in {summary['wall_s']:.2f} s wall "
         f"({summary['speedup']}x real time)",
         f"target: pitch {cmd['pitch_deg']:+.1f}°, yaw {cmd['yaw_deg']:+.1f}° ({cmd['yaw_frame']} frame; "
@@ -171,7 +181,12 @@ def argument_problem(args: argparse.Namespace, cfg: dict[str, Any]) -> str | Non
         problem = connection_problem(conn) if conn else None
         if problem:
             return f"{option}: {problem}"
-    return _autopilot_option_problem(args)
+    problem = _autopilot_option_problem(args)
+    if problem:
+        return problem
+    from sitl.simulation import motors_problem
+
+    return motors_problem(cfg, args.motors, args.autopilot)
 
 
 def _status_progress() -> Any:
@@ -197,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
                                                                         else "device"),
                          gcs=args.gcs, pitch_deg=args.pitch, yaw_deg=args.yaw,
                          yaw_earth=None if args.yaw_frame is None else args.yaw_frame == "earth",
-                         sways=sways, config=cfg, autopilot_wait_s=args.autopilot_wait)
+                         sways=sways, config=cfg, autopilot_wait_s=args.autopilot_wait, motors=args.motors)
     try:
         sim = Simulation(options)
     except (OSError, ValueError, RuntimeError) as exc:

@@ -39,6 +39,7 @@ from operator import xor
 from typing import Any
 
 from mavgimbal.link import MemoryTransport
+from sitl.pty_line import PtyDeviceEnd
 
 TWO_PI = 2.0 * math.pi
 
@@ -527,3 +528,11 @@ def odrive_on_pipe(seed: int = 0, clock: Any = None, **kwargs: Any) -> tuple[Sim
     if isinstance(host_end, _UsbHostEnd):
         host_end.board = board
     return board, host_end
+
+
+def odrive_on_pty(seed: int = 0, clock: Any = None, **kwargs: Any) -> tuple[SimulatedOdrive, PtyDeviceEnd]:
+    """A simulated ODrive on the device side of a pseudo-terminal (`sitl.pty_line`): the host opens
+    ``end.path`` as its serial device, as it opens ``/dev/ttyACM0`` on hardware. The board answers what
+    has arrived whenever `service` is called (the real-time simulation: every loop cycle, on `clock`)."""
+    end = PtyDeviceEnd()
+    return SimulatedOdrive(end, seed=seed, clock=clock, **kwargs), end  # type: ignore[arg-type]

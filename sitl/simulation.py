@@ -14,6 +14,14 @@ Behind a real autopilot (`autopilot=CONNECTION`, always real time): no simulated
 autopilot link opens CONNECTION, and the carrier the plant and the simulated ADIS16350 sit on moves as
 the autopilot reports (`sitl.autopilot_motion.AutopilotMotion`). The camera's target is then whatever
 the app's protocol holds (set by the autopilot's gimbal manager in device mode).
+
+The motors, in every mode, are the configured `motors.backend` on its simulated line: the ODrive
+backend speaks its ASCII protocol to `sitl.odrive.SimulatedOdrive` (lockstep: an in-memory line on
+which the board answers each write at once; real time: a pseudo-terminal the backend opens by path,
+as on hardware, with the board serviced every loop cycle), which drives the plant's joints; the servo
+backends send DO_SET_SERVO / DO_SET_ACTUATOR to the simulated autopilot, whose outputs move the hobby
+servos of `sitl.servo` (refused behind a real autopilot: its outputs drive no simulated joint). The
+ideal driver `sitl.plant.SimulatedMotors` (`motors="ideal"`) is only there to compare against.
 """
 
 from __future__ import annotations
@@ -32,7 +40,7 @@ from mavgimbal.app import build_app
 from mavgimbal.clock import MonotonicClock, SimClock
 from mavgimbal.gimbal_protocol import ProtocolMode
 from mavgimbal.link import LinkError, Transport, memory_pipe, open_transport
-from mavgimbal.motors import MOTOR_TRANSPORT, ODRIVE
+from mavgimbal.motors import MOTOR_TRANSPORT, ODRIVE, open_motor_transport
 from mavgimbal.rotations import wrap_pi
 from mavgimbal.types import GimbalSetpoint, SetpointMode, YawFrame
 from sitl.adis16350 import SimulatedAdis16350
@@ -40,21 +48,41 @@ from sitl.autopilot import SimulatedAutopilot
 from sitl.autopilot_motion import AutopilotMotion
 from sitl.ground_station import SimulatedGroundStation
 from sitl.motion import CarrierMotion
-from sitl.odrive import odrive_on_pipe
+from sitl.odrive import SimulatedOdrive, odrive_on_pipe, odrive_on_pty
 from sitl.plant import GimbalPlant, PlantParams, SimulatedMotors
 from sitl.realtime_clock import SlippingClock
 from sitl.scenarios import DEFAULT_SCENARIO, SCENARIOS, sway_motion
-from sitl.servo import servo_rig
+from sitl.servo import AutopilotServoOutputs, servo_rig
 
 SAMPLE_PERIOD_S = 1.0 / 819.2
 _ONE_PERIOD_S = SAMPLE_PERIOD_S * (1.0 + 1e-6)  # a step no longer than this is integrated in one go
 # Real time: the longest gap between two clock readings taken as the process running; beyond it the
-# process was stalled and simulated time slips (sitl.realtime_clock). Four sample periods: well under
-# the app's 20 ms "IMU silent" failure and short enough that the plant moving with the motor command
-# held over it stays far from the ADIS16350's ±300 °/s gyro range.
-REALTIME_MAX_GAP_S = 4 * SAMPLE_PERIOD_S
+# process was stalled and simulated time slips (sitl.realtime_clock). Two sample periods: well under
+# the app's 20 ms "IMU silent" failure, and a control cycle that a stall stretches to at most this
+# still leaves the rate loop through the motor backend's line (an ODrive at 409.6 Hz command rate,
+# its own PI velocity loop) its phase margin; at four periods, stalls on a busy machine (one cycle in
+# three) made it oscillate into the ADIS16350's gyro range where the ideal driver still held.
+REALTIME_MAX_GAP_S = 2 * SAMPLE_PERIOD_S
 # ... and how much of the lag each cycle wins back: the app then sees 1.5 periods per cycle at most
 REALTIME_CATCH_UP_S = 0.5 * SAMPLE_PERIOD_S
+
+
+WIRE_MOTORS, IDEAL_MOTORS = "wire", "ideal"
+
+
+def motors_problem(cfg: dict[str, Any], motors: str | None, autopilot: str | None) -> str | None:
+    """Why this motor path cannot be simulated (None: it can). A servo backend behind a real autopilot
+    sends its DO_SET_SERVO / DO_SET_ACTUATOR to that autopilot, whose outputs drive no simulated joint:
+    the run would stabilize nothing, so it is refused rather than run on a motor path it does not name."""
+    if motors not in (None, WIRE_MOTORS, IDEAL_MOTORS):
+        return f"motors {motors!r}: allowed {WIRE_MOTORS} (the configured backend on its line) or {IDEAL_MOTORS}"
+    backend = cfg["motors"]["backend"]
+    if autopilot is not None and motors != IDEAL_MOTORS and backend != ODRIVE:
+        return (f"motors.backend {backend}: with --autopilot the servo commands go to that autopilot, whose "
+                f"outputs move no simulated joint (allowed with --autopilot: motors.backend {ODRIVE}, the "
+                "simulated ODrive; or run the servo path against the simulated autopilot, without "
+                "--autopilot; or --motors ideal)")
+    return None
 
 
 def free_udp_port() -> int:
@@ -90,11 +118,10 @@ class SimOptions:
     settle_s: float | None = None  # LOS statistics start after start-up: 2 s, or a quarter of a short run
     autopilot: str | None = None  # a real autopilot's connection string: no simulated autopilot, real time
     protocol_mode: str | None = None  # a ProtocolMode value ("standalone", "device"): overrides protocol.mode
-    # "wire": the configured motors.backend over its simulated line (the ODrive twin on its ASCII
-    # protocol, or the servos behind the simulated autopilot); "ideal": sitl.plant.SimulatedMotors, the
-    # ideal driver without a line; None: "wire" in lockstep, "ideal" in real time (a busy host stalls the
-    # simulated world and the app together, which the wire's latency turns into errors a real drive,
-    # running on its own, would not see)
+    # "wire" (None): the configured motors.backend over its simulated line, in every mode (the ODrive
+    # backend speaking ASCII to the simulated ODrive, or the servo backends commanding the simulated
+    # autopilot's servo outputs); "ideal": sitl.plant.SimulatedMotors, the ideal driver without a line,
+    # for comparisons only
     motors: str | None = None
     autopilot_wait_s: float = 10.0  # behind a real autopilot: stop when nothing was heard from it this long
     plant: PlantParams | None = None  # the simulated gimbal's mechanics (None: sitl.plant's defaults)
@@ -189,6 +216,9 @@ class Simulation:
             raise ValueError(f"unknown scenario {options.scenario!r} (allowed: {', '.join(SCENARIOS)})")
         scenario = SCENARIOS[options.scenario]
         self.scenario = scenario
+        problem = motors_problem(cfg, options.motors, options.autopilot)
+        if problem:
+            raise ValueError(problem)
         if options.autopilot is not None:
             options.realtime = True
         self.motion: CarrierMotion
@@ -245,21 +275,37 @@ class Simulation:
             self.config = cfg
         self.protocol_mode = ProtocolMode(cfg["protocol"]["mode"])
         # the product's own assembly: the simulated part's SPI bus, the simulated transports and the
-        # plant's motor drivers in place of spidev, serial/UDP connections and the configured backend
-        self.motor_twin = None
-        self.servo_outputs = None
+        # configured motor backend on its simulated line, in place of spidev, serial/UDP connections and
+        # the hardware
+        self.motor_twin: SimulatedOdrive | None = None
+        self.servo_outputs: AutopilotServoOutputs | None = None
+        self.motor_line = "none, the plant's ideal drivers (a comparison: no backend runs)"
         motors: SimulatedMotors | None = None
-        wire = options.motors == "wire" or (options.motors is None and not options.realtime)
-        if not wire or (cfg["motors"]["backend"] != ODRIVE and self.autopilot is None):
-            motors = SimulatedMotors(self.plant)  # (behind a real autopilot its servo outputs are not ours)
-        elif cfg["motors"]["backend"] != ODRIVE:
+        backend = cfg["motors"]["backend"]
+        if options.motors == IDEAL_MOTORS:
+            motors = SimulatedMotors(self.plant)
+        elif backend != ODRIVE:
             # the servo backend's commands go to the simulated autopilot, whose outputs move two servos
+            assert self.autopilot is not None  # (behind a real autopilot: refused by motors_problem)
             self.servo_outputs = servo_rig(cfg["motors"], self.plant)
             self.autopilot.servo_outputs = self.servo_outputs
+            self.motor_line = "MAVLink commands to the simulated autopilot's servo outputs"
         else:
-            # the simulated ODrive on the other end of the line the backend speaks ASCII on
-            self.motor_twin, transports[MOTOR_TRANSPORT] = odrive_on_pipe(seed=options.seed, clock=clock)
             od = cfg["motors"]["odrive"]
+            if options.realtime:
+                # the simulated ODrive on a pseudo-terminal, opened by its path as `run` opens the real
+                # one (motors.open_motor_transport: pyserial, the same transport class), serviced every
+                # cycle of the real-time loop: its watchdog and the backend's reply timeout run on
+                # the loop's clock
+                self.motor_twin, device_end = odrive_on_pty(seed=options.seed, clock=clock)
+                self._closers.append(device_end.close)
+                host_end = open_motor_transport({**cfg["motors"], "odrive": {**od, "port": device_end.path}})
+                self._closers.insert(0, host_end.close)
+                transports[MOTOR_TRANSPORT] = host_end
+            else:
+                # lockstep: an in-memory line on which the board answers each write at once
+                self.motor_twin, transports[MOTOR_TRANSPORT] = odrive_on_pipe(seed=options.seed, clock=clock)
+            self.motor_line = transports[MOTOR_TRANSPORT].description
             self.motor_twin.attach(self.plant, od["pitch"]["axis"], od["yaw"]["axis"])
         self.app = build_app(cfg, clock, spi_bus=self.sensor.bus, transports=transports, motors=motors)
         self._closers.insert(0, self.app.close)
@@ -480,7 +526,7 @@ class Simulation:
                       "joint_pitch_deg": deg(joints[0]), "joint_yaw_deg": deg(joints[1]),
                       "los_error_pitch_deg": self.last_error_deg[0], "los_error_heading_deg": self.last_error_deg[1]},
             "cycles": self.app.cycles,
-            "motors": self.app.motors.describe(),
+            "motors": self._motors_summary(),
             "imu_faults": dict(self.app.imu_faults),
             "imu_retries": self.app.imu_retries,
             "links": {name: link.stats() for name, link in self.app.links.items()},
@@ -495,6 +541,15 @@ class Simulation:
             }
             if isinstance(self.clock, SlippingClock):  # stalls over which simulated time stopped
                 out["realtime_slips"] = self.clock.stats()
+        return out
+
+    def _motors_summary(self) -> dict[str, Any]:
+        """The backend's own description (name, command rate, counters) and the simulated line it ran on."""
+        out = {**self.app.motors.describe(), "sim_line": self.motor_line}
+        if self.servo_outputs is not None:
+            out["servo_outputs"] = {"commands": self.servo_outputs.commands, "refused": self.servo_outputs.refused}
+        if self.motor_twin is not None:
+            out["twin"] = dict(self.motor_twin.counters)
         return out
 
     def close(self) -> None:

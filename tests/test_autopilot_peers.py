@@ -138,6 +138,11 @@ def test_behind_px4_gimbal_module_on_a_gimbal_link() -> None:
     assert not any(r["result"] is not None for r in report["stream_requests_received"])
     check_follows(report, ["vehicle", "earth"])
     assert app["links"]["autopilot"]["received"] > 150
+    # behind an outside autopilot the configured backend still drives the joints: the ODrive backend
+    # on a serial line to the simulated ODrive
+    motors = app["motors"]
+    assert motors["backend"] == "odrive" and motors["phase"] == "running", motors
+    assert motors["sim_line"].startswith("serial ") and motors["counters"]["batches"] > 1000
 
 
 def test_behind_px4_on_an_onboard_link_legacy_flags_rates_and_retract() -> None:

@@ -18,6 +18,7 @@ from mavgimbal.clock import SimClock
 from mavgimbal.hardware import open_hardware_app
 from mavgimbal.schema import ConfigError, validate
 from sitl.adis16350 import SimulatedAdis16350
+from sitl.pty_line import PtyDeviceEnd
 from sitl.simulation import SAMPLE_PERIOD_S, SimOptions, Simulation
 from tests.conftest import free_udp_port
 
@@ -104,6 +105,59 @@ def test_hardware_and_simulation_assemble_the_same_app() -> None:
     finally:
         hw.close()
         sim.close()
+
+
+def _motor_settings(app) -> dict:
+    """What the motor backend was built from: its class and its frozen parameters (the device path aside:
+    each world brings its own line)."""
+    params = {k: v for k, v in dataclasses.asdict(app.motors.p).items() if k != "port"}
+    return {"type": type(app.motors), "params": params}
+
+
+MOTOR_YAML = {
+    "odrive": "motors:\n  odrive:\n    command_rate_hz: 204.8\n    watchdog_timeout_s: 0.2\n"
+              "    reply_timeout_s: 0.05\n    pitch: {axis: 1, direction: -1, zero_offset_turns: 0.25}\n"
+              "    yaw: {axis: 0}\n",
+    "ardupilot-servo": "motors:\n  backend: ardupilot-servo\n  servo:\n    send_rate_hz: 20\n"
+                       "    pitch: {channel: 9}\n",
+}
+
+
+@pytest.mark.network
+@pytest.mark.parametrize("backend", sorted(MOTOR_YAML))
+def test_run_and_every_sim_mode_build_the_same_motor_backend_from_the_same_yaml(backend) -> None:
+    cfg = validate(config.SCHEMA, yaml.safe_load(MOTOR_YAML[backend]))
+    clock = SimClock()
+    sensor = SimulatedAdis16350(clock, seed=1)
+    sensor.set_truth((0.0, 0.0, 0.0), (0.0, 0.0, -9.80665))
+    device = PtyDeviceEnd()  # `run`'s ODrive: a serial device at motors.odrive.port
+    hw_cfg = {**cfg, "link": {**cfg["link"], "autopilot": f"udpin:127.0.0.1:{free_udp_port()}"},
+              "motors": {**cfg["motors"], "odrive": {**cfg["motors"]["odrive"], "port": device.path}}}
+    hw = open_hardware_app(hw_cfg, clock, bus=sensor.bus)
+    modes = {"lockstep": SimOptions(scenario="still", config=cfg),
+             "realtime": SimOptions(scenario="still", config=cfg, realtime=True, gcs=None)}
+    if backend == "odrive":  # (a servo backend behind an outside autopilot is refused: test_sim_motor_paths)
+        modes["autopilot"] = SimOptions(config=cfg, autopilot=f"udpin:127.0.0.1:{free_udp_port()}", gcs=None)
+    sims = {}
+    try:
+        for mode, options in modes.items():
+            sims[mode] = Simulation(options)
+        expected = _motor_settings(hw)
+        assert expected["type"].__name__ == ("OdriveOutput" if backend == "odrive" else "ServoOutput")
+        for mode, sim in sims.items():
+            assert _motor_settings(sim.app) == expected, mode
+            assert sim.app.motors.describe()["backend"] == backend, mode
+        if backend == "odrive":
+            assert all(s.motor_twin is not None for s in sims.values())
+            # in real time the line is opened as `run` opens it: pyserial on a tty
+            assert type(sims["realtime"].app.motors.transport) is type(hw.motors.transport)
+    finally:
+        hw.close()
+        if backend == "odrive":
+            hw.motors.transport.close()
+        for sim in sims.values():
+            sim.close()
+        device.close()
 
 
 def test_link_and_imu_keys_take_effect_in_the_simulation() -> None:
