@@ -308,7 +308,8 @@ class Simulation:
             self.motor_line = transports[MOTOR_TRANSPORT].description
             self.motor_twin.attach(self.plant, od["pitch"]["axis"], od["yaw"]["axis"])
         self.app = build_app(cfg, clock, spi_bus=self.sensor.bus, transports=transports, motors=motors)
-        self._closers.insert(0, self.app.close)
+        # as `run` ends: the motors first (an ODrive's axes to IDLE, through its line), then the links
+        self._closers[:0] = [self.app.motors.close, self.app.close]
         self.stabilizer = self.app.stabilizer
 
         self.los_pitch = _RmsMax()
