@@ -1,4 +1,4 @@
-"""`mavgimbal tune`: identify both axes and set the stabilizer's gains with stated margins (core: tuning.py)."""
+"""`mavgimbal tune`: identify both axes and set each axis' stabilizer gains with stated margins (core: tuning.py)."""
 
 from __future__ import annotations
 
@@ -17,10 +17,11 @@ from mavgimbal.schema import ConfigError
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "tune", help="identify the gimbal's axes and set the stabilizer gains (autotune)",
-        description="Move each axis with a small stepped sine (±3° by default) while the carrier is at rest, "
-        "identify gain, inertia (as the drive's velocity-loop time constant) and delay, choose the cascaded "
-        "angle/rate gains with the stated phase and gain margins, and compare the predicted and the "
-        "measured step response. Nothing is written without --yes.")
+        description="Move each axis with a small stepped sine (±3° by default, in the band the motor path "
+        "is commanded at: 1-80 Hz on the ODrive, 0.5-7 Hz on servos through the autopilot) while the carrier "
+        "is at rest, identify gain, time constant (the drive's velocity loop, or the servo's position loop) "
+        "and delay, choose each axis' cascaded angle/rate gains with the stated phase and gain margins, and "
+        "compare the predicted and the measured step response. Nothing is written without --yes.")
     p.add_argument("--config", metavar="FILE", help="YAML config (see `mavgimbal config --default`)")
     p.add_argument("--sim", action="store_true", help="tune the simulated gimbal (same code, lockstep)")
     p.add_argument("--inertia", type=float, default=1.0, metavar="X",
@@ -64,18 +65,24 @@ def write_gains(path: str | Path, cfg: dict[str, Any], gains: dict[str, float]) 
     import yaml
 
     from mavgimbal.params import dump_stored, read_stored, write_atomic
+    from mavgimbal.stabilizer import GAIN_KEYS
+
+    def merged(section: Any) -> dict[str, Any]:
+        # the shared gain keys of earlier files would conflict with the per-axis ones written: dropped
+        old = {k: v for k, v in (section or {}).items() if k not in GAIN_KEYS}
+        return {**old, **gains}
 
     p = Path(path)
     data = yaml.safe_load(p.read_text(encoding="utf-8")) if p.exists() else None
     data = data if isinstance(data, dict) else {}
-    data["stabilizer"] = {**(data.get("stabilizer") or {}), **gains}
+    data["stabilizer"] = merged(data.get("stabilizer"))
     write_atomic(p, yaml.safe_dump(data, default_flow_style=False, sort_keys=False))
     written = [str(p)]
     stored = cfg.get("params", {}).get("file")
     if stored and Path(stored).exists():
         doc = read_stored(stored)
-        if any(k in (doc.get("stabilizer") or {}) for k in gains):
-            doc["stabilizer"] = {**doc["stabilizer"], **gains}
+        if any(k in (doc.get("stabilizer") or {}) for k in (*gains, *GAIN_KEYS)):
+            doc["stabilizer"] = merged(doc["stabilizer"])
             write_atomic(stored, dump_stored(doc))
             written.append(str(stored))
     config.load(p)  # raises ConfigError if what was written would not load
@@ -111,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
                 return 1
             closers.append(app.close)
         if not args.json:
-            print(f"tuning: keep the vehicle still; each axis moves ±{args.amplitude:g}° for about 4 s",
-                  file=sys.stderr)
+            print(f"tuning: keep the vehicle still; each axis moves ±{args.amplitude:g}° for about "
+                  f"{tuning.experiment_seconds(app):.0f} s", file=sys.stderr)
         try:
             report = tuning.tune(app, runner, amplitude_deg=args.amplitude, phase_margin_deg=args.phase_margin,
                                  gain_margin_db=args.gain_margin, measure=not args.no_step)
@@ -127,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     written: list[str] = []
     if args.yes and report.design is not None:
         try:
-            written = write_gains(args.output or args.config, cfg, report.design.gains.as_config())
+            written = write_gains(args.output or args.config, cfg, tuning.gains_config(report.design.gains))
         except (OSError, ConfigError) as exc:
             print(f"error: gains not written: {exc}", file=sys.stderr)
             return 1
