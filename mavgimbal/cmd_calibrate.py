@@ -94,9 +94,8 @@ def run(args: argparse.Namespace) -> int:
         world = CalibrationWorld(cfg, seed=args.seed, unit=UnitErrors.draw(args.seed), scenario=args.scenario)
         closers.append(world.close)
         app, runner = world.app, world.runner
-        operator = calibration.Unattended(say) if args.yes else world.operator()
-        if not args.yes:
-            operator.say = say
+        operator = world.operator(attended=not args.yes)
+        operator.say = say
     else:
         from mavgimbal.hardware import HardwareMissing
         from mavgimbal.tuning import HardwareRunner

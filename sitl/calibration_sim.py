@@ -136,8 +136,8 @@ class CalibrationWorld:
             self.hand = Hand(drivers[1], sim.clock)
             sim.plant.drivers = (drivers[0], self.hand)
 
-    def operator(self, fidget: str | None = None) -> SimulatedOperator:
-        return SimulatedOperator(self, fidget)
+    def operator(self, fidget: str | None = None, attended: bool = True) -> SimulatedOperator:
+        return SimulatedOperator(self, fidget, attended)
 
     def truth(self) -> dict[str, Any]:
         """What a perfect calibration finds: the accelerometer scale that undoes the unit's sensitivity, the
@@ -157,13 +157,14 @@ class CalibrationWorld:
 
 class SimulatedOperator:
     """The person: does what is asked (turns the vehicle, points the camera), then confirms. `fidget`
-    names a position in which the person bumps the vehicle during the measurement."""
+    names a position in which the person bumps the vehicle during the measurement. Not `attended`
+    (`--yes`): the person still turns the vehicle, but nobody confirms, so each position is taken as
+    soon as the IMU shows it, and the steps that need a confirmation are skipped."""
 
-    attended = True
-
-    def __init__(self, world: CalibrationWorld, fidget: str | None = None) -> None:
+    def __init__(self, world: CalibrationWorld, fidget: str | None = None, attended: bool = True) -> None:
         self.world = world
         self.fidget = fidget
+        self.attended = attended
         self.ready_s = math.inf
         self.log: list[str] = []
         self.say: Callable[[str], None] = self.log.append
@@ -191,4 +192,4 @@ class SimulatedOperator:
             self.ready_s = now
 
     def confirmed(self) -> bool:
-        return self._now() >= self.ready_s
+        return not self.attended or self._now() >= self.ready_s

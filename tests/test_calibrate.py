@@ -187,6 +187,38 @@ def test_servo_backends_skip_the_joint_zeros_with_the_reason() -> None:
         world.close()
 
 
+def test_unattended_six_positions_are_taken_when_reached_and_the_yaw_zero_is_skipped() -> None:
+    """`--yes`: nobody confirms; each position is taken once the gimbal is still in it, the yaw zero
+    (a person must point the camera) is skipped with the reason, the rest passes."""
+    cfg = config.default_config()
+    world = CalibrationWorld(cfg, seed=6, unit=UnitErrors.draw(6))
+    try:
+        rep = _six(world, cfg, attended=False)
+        steps = {s.name: s for s in rep.steps}
+        assert rep.passed, [vars(s) for s in rep.steps]
+        assert steps["accel_6"].passed and not steps["accel_6"].skipped
+        assert steps["joint_zero_yaw"].skipped and "--yes" in steps["joint_zero_yaw"].detail
+        assert "motors.odrive.yaw.zero_offset_turns" not in rep.config_changes
+        assert "motors.odrive.pitch.zero_offset_turns" in rep.config_changes
+    finally:
+        world.close()
+
+
+def test_the_terminal_operator_confirms_on_enter_without_blocking() -> None:
+    import os
+
+    r, w = os.pipe()
+    with os.fdopen(r) as stream, os.fdopen(w, "w") as writer:
+        op = calibration.TerminalOperator(stream)
+        op.ask("accel6:left", "position 2/7: on its left side")
+        assert not op.confirmed() and not op.confirmed()  # nothing typed: polled, not waited for
+        writer.write("\n")
+        writer.flush()
+        assert op.confirmed() and op.confirmed()
+        op.ask("accel6:right", "position 3/7: on its right side")
+        assert not op.confirmed()
+
+
 def test_config_changes_are_written_atomically_and_check(tmp_path: Path) -> None:
     f = tmp_path / "g.yaml"
     f.write_text("motors:\n  servo:\n    pitch:\n      channel: 9\n")
