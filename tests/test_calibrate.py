@@ -143,6 +143,52 @@ def test_six_positions_and_joint_zeros_recover_the_units_errors(seed: int) -> No
         world.close()
 
 
+def _norms_in_the_six_positions(world: CalibrationWorld) -> list[float]:
+    """|accelerometer| (m/s²) in each of the six positions, the simulated person turning the unit."""
+    ses = calibration._Session(world.app, world.runner, world.operator(), lambda s: None, None)
+    norms = []
+    for name, text, axis, sign in calibration.SIX_POSITIONS:
+        assert ses.await_operator(f"accel6:{name}", text, (axis, sign)).ready
+        still = calibration.StillWatch(world.app.stabilizer, 1.0)
+        calibration._run_phase(world.app, world.runner, still)
+        norms.append(math.sqrt(sum(x * x for x in still.means()[1])))
+    return norms
+
+
+def test_the_calibrated_accelerometer_reads_one_g_in_every_attitude() -> None:
+    """The result applied: the same unit with the scale in the config (`imu.accel_scale`, applied by the
+    driver) and the offsets in its registers reads 1 g within the bounds (offset, plus the 2.522 mg register
+    step) in all six positions, where before it
+    was off by up to the unit's 2 % sensitivity error."""
+    seed = 2
+    u = UnitErrors.draw(seed)
+    unit = UnitErrors(u.accel_scale_error, u.accel_offset_mg, u.encoder_offset_turns, (1, 1), 6.0, u.yaw0_deg)
+    cfg = config.default_config()
+    world = CalibrationWorld(cfg, seed=seed, unit=unit)
+    try:
+        before = _norms_in_the_six_positions(world)
+        rep = _six(world, cfg)
+        assert rep.passed, [vars(s) for s in rep.steps]
+        found = next(s for s in rep.steps if s.name == "accel_6").values
+    finally:
+        world.close()
+    cfg = config.default_config()
+    cfg["imu"]["accel_scale"] = rep.config_changes["imu.accel_scale"]
+    world = CalibrationWorld(config.check(cfg), seed=seed, unit=unit)
+    try:
+        assert world.app.imu.accel_scale == tuple(rep.config_changes["imu.accel_scale"])
+        world.app.imu.write_accel_offsets_m_s2(found["accel_offsets_m_s2"])
+        after = _norms_in_the_six_positions(world)
+    finally:
+        world.close()
+    g = 9.80665
+    worst_before = max(abs(n - g) for n in before)
+    worst_after = max(abs(n - g) for n in after)
+    print(f"|a| - g over the six positions: before {worst_before * 1000:.0f} mm/s², "
+          f"after {worst_after * 1000:.1f} mm/s²")
+    assert worst_before > 0.1 and worst_after < OFFSET_BOUND_M_S2 + 0.0125  # + the register step, ±1.26 mg
+
+
 def _apply(cfg: dict, changes: dict) -> dict:
     for dotted, value in changes.items():
         node = cfg
