@@ -5,7 +5,8 @@ For each motor path (`odrive`: the simulated ODrive on its ASCII wire; `ardupilo
 behind the simulated autopilot, `sitl.servo`) and each simulated plant (inertia ×0.5, ×1, ×3 and
 friction ×0.5, ×2 of `sitl.plant.PlantParams`), `tuning.tune` identifies both axes through the
 product's own app, starting from that backend's default gains; printed per plant and axis: the
-phase/gain margins of the default and of the tuned gains on the identified model, and the measured
+phase/gain margins of the default and of the tuned gains on the identified model and on the measured
+frequency response (`tuning.measured_margins`; "-" where the crossover is outside the band), and the measured
 isolation at 1 Hz (line-of-sight error over a 10° carrier sway about that axis, the whole product in
 the loop) with each, and their difference (target: margins >= 45° / 6 dB, tuned isolation within
 3 dB of the defaults or better). All numbers from this one run.
@@ -16,6 +17,7 @@ the loop) with each, and their difference (target: margins >= 45° / 6 dB, tuned
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -33,6 +35,12 @@ def backend_config(backend: str) -> dict:
     return config.check(motors.with_backend_gains({"motors": {"backend": backend}}))
 
 
+def _pm_gm(m: tuning.Margins) -> str:
+    def v(x: float, unit: str) -> str:
+        return f"{x:5.1f}{unit}" if math.isfinite(x) else f"{'-':>5s}{unit}"
+    return f"{v(m.phase_margin_deg, '°')} {v(m.gain_margin_db, ' dB')}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
@@ -44,7 +52,7 @@ def main() -> None:
         cfg = backend_config(backend)
         print(f"\nmotor path: {backend} (simulated); default gains: " + "; ".join(
             f"{a} {g.describe()}" for a, g in tuning.gains_from_config(cfg["stabilizer"]).items()))
-        print("inertia friction | axis  | default PM/GM           | tuned PM/GM       | "
+        print("inertia friction | axis  | default PM/GM model, measured      | tuned PM/GM model, measured    | "
               "isolation 1 Hz default  tuned  diff")
         for inertia, friction in PLANTS:
             plant = scaled_plant(inertia, friction)
@@ -57,19 +65,20 @@ def main() -> None:
             tuned = {**cfg, "stabilizer": {**cfg["stabilizer"], **tuning.gains_config(report.design.gains)}}
             for axis in ("pitch", "yaw"):
                 d, t = report.current_margins[axis], report.design.per_axis[axis]
+                dm, tm = report.current_measured_margins[axis], report.tuned_measured_margins[axis]
                 iso_d = measured_isolation_db(cfg, plant, axis, seed=args.seed)
                 iso_t = measured_isolation_db(tuned, plant, axis, seed=args.seed)
-                worst.append((backend, inertia, friction, axis, t.phase_margin_deg, t.gain_margin_db, iso_t - iso_d))
-                print(f"  x{inertia:<4g}  x{friction:<4g}  | {axis:5s} | "
-                      f"{d.phase_margin_deg:5.1f}° {d.gain_margin_db:5.1f} dB{'' if d.stable else ' UNSTABLE':9s} | "
-                      f"{t.phase_margin_deg:5.1f}° {t.gain_margin_db:5.1f} dB | "
-                      f"{iso_d:7.1f} dB {iso_t:7.1f} dB {iso_t - iso_d:+5.1f} dB")
+                worst.append((backend, inertia, friction, axis, min(t.phase_margin_deg, tm.phase_margin_deg),
+                              min(t.gain_margin_db, tm.gain_margin_db), iso_t - iso_d))
+                print(f"  x{inertia:<4g}  x{friction:<4g}  | {axis:5s} | {_pm_gm(d)}, {_pm_gm(dm)} | "
+                      f"{_pm_gm(t)}, {_pm_gm(tm)} | {iso_d:7.1f} dB {iso_t:7.1f} dB {iso_t - iso_d:+5.1f} dB")
             for axis, g in report.design.gains.items():
                 print(f"                   tuned {axis:5s} gains: {g.describe()}")
     pm = min(w[4] for w in worst)
     gm = min(w[5] for w in worst)
     diff = max(w[6] for w in worst)
-    print(f"\nover all {len(worst)} axis runs: smallest tuned phase margin {pm:.1f}°, gain margin {gm:.1f} dB; "
+    print(f"\nover all {len(worst)} axis runs: smallest tuned phase margin {pm:.1f}°, gain margin {gm:.1f} dB "
+          "(model or measured response); "
           f"tuned isolation at most {diff:+.1f} dB from the defaults' (target +3 dB)")
 
 

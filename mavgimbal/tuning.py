@@ -36,14 +36,19 @@ and extra phase, which the margins cover.
 
     L(s) = G(s) · (C(s) + ka·(1 + C(s))/s)
 
-and the carrier's motion reaches the camera through S = 1/(1 + L) (without the autopilot's rate
-feedforward, which only helps): the isolation at 1 Hz is |S(j2π)| in dB.
+and the carrier's motion reaches the camera through S = 1/(1 + L) — with the autopilot's rate
+feedforward through (1 − G)/(1 + L) — the isolation at 1 Hz is |S(j2π)| in dB (`_loop`; on the servo
+backends the yaw angle is measured through the commanded joint, which changes both).
 
 **Design** (`design_gains`): each axis has its own gains (`stabilizer.pitch_*`, `stabilizer.yaw_*`),
 chosen on its own identified model: of a grid of (ka, kp, ki), those whose loop has at least
 `phase_margin_deg` and `gain_margin_db`, the one with the best isolation at 1 Hz. The margins are the
 classical ones of L (phase margin at each gain crossover, gain margin at each phase crossover of
-−180°), computed on a fine frequency grid.
+−180°), computed on a fine frequency grid. The same loop closed around the *measured* points
+(`measured_margins`, interpolated in log frequency) must keep the margins as well wherever its
+crossovers fall in the measured band: a lag + delay fit that passes can still miss a velocity loop's
+second-order shape (the simulated ODrive on a heavy frame: ~25 % fit error) by ten degrees of phase at
+the crossover.
 """
 
 from __future__ import annotations
@@ -74,6 +79,16 @@ def experiment_freqs(command_rate_hz: float | None) -> tuple[float, ...]:
         raise ValueError(f"a motor path commanded {command_rate_hz:g} times a second is too slow to identify "
                          "(at least 15 commands/s are needed)")
     return band
+
+
+def angles_via_command(motors: Any) -> frozenset[str]:
+    """The axes whose angle loop measures through the commanded joint angle (`_loop`): yaw on the servo
+    backends, which report the angles they command (no encoders); pitch is the estimator's everywhere."""
+    from mavgimbal.motors.servo import ARDUPILOT, PX4
+
+    describe = getattr(motors, "describe", None)
+    backend = describe().get("backend") if describe is not None else None
+    return frozenset({"yaw"}) if backend in (ARDUPILOT, PX4) else frozenset()
 
 
 def command_rate_hz(motors: Any) -> float | None:
@@ -292,10 +307,29 @@ ISOLATION_TIE_DB = 0.5  # design: isolation this close to the best counts as equ
 W_GRID = 2 * np.pi * np.logspace(-1.5, 2.6, 1500)  # 0.03 .. 400 Hz (the loop runs at 819.2 Hz)
 
 
-def loop_response(model: PlantModel, g: Gains, w: np.ndarray = W_GRID) -> np.ndarray:
+def _loop(h: np.ndarray, w: np.ndarray, g: Gains, via_command: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """L and the sensitivity of the camera's true angle to the carrier's, without and with the
+    autopilot's rate feedforward, for the plant response `h` on `w`.
+
+    The loop's own: S = 1/(1 + L). With feedforward (the joint-rate command carries −carrier rate, so
+    what reaches the gyro is (1 − G) of the carrier's motion): S_ff = (1 − G)/(1 + L).
+    `via_command`: the angle loop measures the angle through the commanded joint angle (the servo
+    backends report the joints they command, so the yaw angle — carrier heading + joint — is
+    heading + ∫cmd): the angle path bypasses the plant, L = C·G + ka(1 + C)/s, while the camera still
+    moves by G: S = (1 + ka(1 + C)(1 − G)/s)/(1 + L), S_ff = (1 − G)(1 + ka(1 + C)/s)/(1 + L) — a stiff
+    angle loop then holds the *command*, and the camera lags it by 1 − G."""
     s = 1j * w
     c = g.rate_p_gain + g.rate_i_gain_per_s / s
-    return model.response(w) * (c + g.angle_gain_per_s * (1.0 + c) / s)
+    ka = g.angle_gain_per_s * (1.0 + c) / s
+    if via_command:
+        lr = c * h + ka
+        return lr, (1.0 + ka * (1.0 - h)) / (1.0 + lr), (1.0 - h) * (1.0 + ka) / (1.0 + lr)
+    lr = h * (c + ka)
+    return lr, 1.0 / (1.0 + lr), (1.0 - h) / (1.0 + lr)
+
+
+def loop_response(model: PlantModel, g: Gains, w: np.ndarray = W_GRID, via_command: bool = False) -> np.ndarray:
+    return _loop(model.response(w), w, g, via_command)[0]
 
 
 @dataclass(frozen=True)
@@ -303,29 +337,39 @@ class Margins:
     phase_margin_deg: float  # at the worst gain crossover; negative: unstable
     gain_margin_db: float  # at the worst phase crossover (inf: none)
     crossover_hz: float  # the highest gain crossover
-    isolation_db: float  # |1/(1+L)| at ISOLATION_HZ
+    isolation_db: float  # the loop's own: |1/(1+L)| at ISOLATION_HZ (`_loop`)
+    isolation_ff_db: float = math.nan  # with the autopilot's rate feedforward
 
     @property
     def stable(self) -> bool:
         return self.phase_margin_deg > 0.0 and self.gain_margin_db > 0.0
 
 
-def margins(model: PlantModel, g: Gains, w: np.ndarray = W_GRID) -> Margins:
+def margins(model: PlantModel, g: Gains, w: np.ndarray = W_GRID, via_command: bool = False) -> Margins:
     """Phase and gain margins of L (module doc) and the isolation at 1 Hz.
 
     L has a double integrator (the angle loop around the rate integrator), so its phase starts at
     −180°: the phase crossovers counted are those above the lowest gain crossover, where |L| falls
     through 1 in the frequency range the loop acts in.
     """
-    lr = loop_response(model, g, w)
-    mag = np.abs(lr)
-    phase = np.degrees(np.unwrap(np.angle(lr)))
+    lr = loop_response(model, g, w, via_command)
+    w1 = np.array([2 * np.pi * ISOLATION_HZ])
+    _, sens, sens_ff = _loop(model.response(w1), w1, g, via_command)
+    return _margins_of(w, np.abs(lr), np.degrees(np.unwrap(np.angle(lr))), 20.0 * math.log10(abs(sens[0])),
+                       20.0 * math.log10(abs(sens_ff[0])))
+
+
+def _margins_of(w: np.ndarray, mag: np.ndarray, phase: np.ndarray, iso_db: float, iso_ff_db: float,
+                open_ended: bool = False) -> Margins:
+    """The margins of a loop given as |L| and unwrapped phase (deg) on the frequencies `w` (`margins`).
+    `open_ended`: `w` is a measured band, not the whole range — a crossover not inside it is unknown
+    (NaN), not absent."""
     # unwrapped from the double integrator's −180° at the lowest frequency (no wrap at a crossover: a
     # delay's −360° is not 0°)
-    phase -= 360.0 * np.round((phase[0] + 180.0) / 360.0)
+    phase = phase - 360.0 * np.round((phase[0] + 180.0) / 360.0)
     cross = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
     if len(cross) == 0:
-        pm, fc = -180.0, float("nan")
+        pm, fc = (math.nan if open_ended else -180.0), float("nan")
     else:
         pm = min(180.0 + phase[i] for i in cross)
         fc = float(w[cross[-1]] / (2 * np.pi))
@@ -333,10 +377,31 @@ def margins(model: PlantModel, g: Gains, w: np.ndarray = W_GRID) -> Margins:
     # phase crossovers of −180° (downwards) above the first gain crossover, where |L| must be < 1
     below = phase + 180.0
     pc = [i for i in range(lo, len(w) - 1) if below[i] >= 0.0 > below[i + 1]]
-    gm = min((-20.0 * math.log10(mag[i]) for i in pc), default=math.inf)
-    s1 = loop_response(model, g, np.array([2 * np.pi * ISOLATION_HZ]))[0]
-    iso = 20.0 * math.log10(abs(1.0 / (1.0 + s1)))
-    return Margins(pm, gm, fc, iso)
+    gm = min((-20.0 * math.log10(mag[i]) for i in pc), default=math.nan if open_ended else math.inf)
+    return Margins(pm, gm, fc, iso_db, iso_ff_db)
+
+
+def measured_margins(resp: AxisResponse, g: Gains, via_command: bool = False) -> Margins:
+    """The margins of the loop closed with `g` around the *measured* response (the model not involved):
+    L at the experiment's frequencies, |L| and phase interpolated linearly in log frequency. A
+    crossover outside the measured band is NaN (unknown); so is the 1 Hz isolation if 1 Hz is not in it.
+    A check of the design against what the plant did, not what the model says."""
+    f = np.array(resp.freqs_hz)
+    h = np.array(resp.response)
+    ok = np.isfinite(h) & (np.abs(h) > 0.0)
+    f, h = f[ok], h[ok]
+    if len(f) < 2:
+        return Margins(math.nan, math.nan, math.nan, math.nan, math.nan)
+    lr, sens, sens_ff = _loop(h, 2 * np.pi * f, g, via_command)
+    fine = np.geomspace(f[0], f[-1], 600)
+    x = np.log(f)
+    mag = np.exp(np.interp(np.log(fine), x, np.log(np.abs(lr))))
+    phase = np.interp(np.log(fine), x, np.degrees(np.unwrap(np.angle(lr))))
+    iso = iso_ff = math.nan
+    if f[0] <= ISOLATION_HZ <= f[-1]:
+        iso = 20.0 * float(np.interp(math.log(ISOLATION_HZ), x, np.log10(np.abs(sens))))
+        iso_ff = 20.0 * float(np.interp(math.log(ISOLATION_HZ), x, np.log10(np.abs(sens_ff))))
+    return _margins_of(2 * np.pi * fine, mag, phase, iso, iso_ff, open_ended=True)
 
 
 @dataclass(frozen=True)
@@ -349,12 +414,17 @@ class Design:
 
 
 def design_axis(axis: str, model: PlantModel, phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
-                max_rate_p: float = 20.0, max_rate_i: float = 2000.0,
-                max_angle: float = 100.0) -> tuple[Gains, Margins, int]:
+                max_rate_p: float = 20.0, max_rate_i: float = 2000.0, max_angle: float = 100.0,
+                response: AxisResponse | None = None, via_command: bool = False,
+                feedforward: bool = True) -> tuple[Gains, Margins, int]:
     """The gains with the best isolation at 1 Hz whose loop on `model` keeps the margins (module doc);
     of those within `ISOLATION_TIE_DB` of the best, the stiffest angle loop (the isolation hardly depends
-    on it, the pointing speed does). ValueError if none keeps the margins. Returns the gains, their
-    margins and the number of candidates tried."""
+    on it, the pointing speed does). With the measured `response`, the loop around it must keep the
+    margins too wherever its crossovers fall inside the measured band (`measured_margins`): the model
+    is a fit, and where it misses a resonance the measured points do not. ValueError if no candidate
+    keeps the margins. The isolation is the one with the autopilot's rate feedforward when the
+    stabilizer uses it (`feedforward`), else the loop's own. Returns the gains, their (model) margins
+    and the number of candidates tried."""
     feasible: list[tuple[float, Gains, Margins]] = []
     n = 0
     for kp in np.geomspace(0.05, max_rate_p, 28):
@@ -363,10 +433,15 @@ def design_axis(axis: str, model: PlantModel, phase_margin_deg: float = 45.0, ga
         for ratio in (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0):  # ki/kp as a share of the crossover (rad/s)
             for ka_share in (0.05, 0.1, 0.15, 0.2, 0.3, 0.4):
                 g = Gains(float(min(ka_share * wc, max_angle)), float(kp), float(min(kp * ratio * wc, max_rate_i)))
-                m = margins(model, g)
+                m = margins(model, g, via_command=via_command)
                 n += 1
-                if m.phase_margin_deg >= phase_margin_deg and m.gain_margin_db >= gain_margin_db:
-                    feasible.append((m.isolation_db, g, m))
+                if not (m.phase_margin_deg >= phase_margin_deg and m.gain_margin_db >= gain_margin_db):
+                    continue
+                if response is not None:
+                    mm = measured_margins(response, g, via_command)
+                    if mm.phase_margin_deg < phase_margin_deg or mm.gain_margin_db < gain_margin_db:
+                        continue  # (NaN, outside the band: not known there, the model's stands)
+                feasible.append((m.isolation_ff_db if feedforward else m.isolation_db, g, m))
     if not feasible:
         raise ValueError(f"{axis}: no gains keep {phase_margin_deg:g}° phase and {gain_margin_db:g} dB gain margin "
                          "on the identified plant (is the delay very long, or the response measured wrongly?)")
@@ -377,11 +452,15 @@ def design_axis(axis: str, model: PlantModel, phase_margin_deg: float = 45.0, ga
 
 
 def design_gains(models: dict[str, PlantModel], phase_margin_deg: float = 45.0, gain_margin_db: float = 6.0,
-                 **limits: float) -> Design:
-    """Each axis' gains on its own model (`design_axis`)."""
+                 responses: dict[str, AxisResponse] | None = None, via_command: frozenset[str] = frozenset(),
+                 feedforward: bool = True, **limits: float) -> Design:
+    """Each axis' gains on its own model and measured response (`design_axis`); the axes in
+    `via_command` measure their angle through the commanded joint (`_loop`)."""
     gains, per_axis, n = {}, {}, 0
     for axis, model in models.items():
-        gains[axis], per_axis[axis], k = design_axis(axis, model, phase_margin_deg, gain_margin_db, **limits)
+        gains[axis], per_axis[axis], k = design_axis(axis, model, phase_margin_deg, gain_margin_db, **limits,
+                                                     response=(responses or {}).get(axis),
+                                                     via_command=axis in via_command, feedforward=feedforward)
         n += k
     return Design(gains, per_axis, phase_margin_deg, gain_margin_db, n)
 
@@ -425,14 +504,15 @@ STEP_SLEW_DPS = 1000.0  # the reference's slew during a measured step (nearly a 
 
 
 def predicted_step(model: PlantModel, g: Gains, step_deg: float, duration_s: float = 0.6,
-                   dt_s: float = 1.0 / 819.2, max_rate_dps: float = 120.0) -> tuple[np.ndarray, np.ndarray]:
+                   dt_s: float = 1.0 / 819.2, max_rate_dps: float = 120.0,
+                   via_command: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The model's response to an angle step through the loop as `measure_step` commands it: the
     reference slews at STEP_SLEW_DPS, the angle loop's rate reference (shaped rate + ka·error) is
     clamped to the stabilizer's max_rate_dps. Times, angle (deg)."""
     n = int(duration_s / dt_s)
     delay_n = int(round(model.delay_s / dt_s))
     queue = [0.0] * (delay_n + 1)
-    rate = angle = integ = 0.0
+    rate = angle = integ = commanded = 0.0
     target = math.radians(step_deg)
     slew = math.radians(STEP_SLEW_DPS) * math.copysign(1.0, target)
     max_rate = math.radians(max_rate_dps)
@@ -441,17 +521,18 @@ def predicted_step(model: PlantModel, g: Gains, step_deg: float, duration_s: flo
     for k in range(n):
         shaped_rate = slew if abs(target - ref) > abs(slew * dt_s) else 0.0
         ref = ref + slew * dt_s if shaped_rate else target
-        rate_ref = shaped_rate + g.angle_gain_per_s * (ref - angle)
+        rate_ref = shaped_rate + g.angle_gain_per_s * (ref - (commanded if via_command else angle))
         rate_ref = max(-max_rate, min(max_rate, rate_ref))
         e = rate_ref - rate
         cmd = rate_ref + g.rate_p_gain * e + integ
         integ += g.rate_i_gain_per_s * e * dt_s
         queue.append(cmd)
+        commanded += cmd * dt_s
         u = queue.pop(0)
         rate += (model.gain * u - rate) * dt_s / model.time_constant_s if model.time_constant_s > dt_s else \
             (model.gain * u - rate)
         angle += rate * dt_s
-        out[k] = math.degrees(angle)
+        out[k] = math.degrees(commanded if via_command else angle)  # what measure_step records
     return np.arange(n) * dt_s, out
 
 
@@ -468,6 +549,10 @@ class TuneReport:
     design: Design | None = None
     current: dict[str, Gains] = field(default_factory=dict)
     current_margins: dict[str, Margins] = field(default_factory=dict)
+    # the same loops around the measured responses (`measured_margins`)
+    current_measured_margins: dict[str, Margins] = field(default_factory=dict)
+    tuned_measured_margins: dict[str, Margins] = field(default_factory=dict)
+    via_command: frozenset[str] = frozenset()  # axes whose angle is measured through the command
     predicted_step: dict[str, StepMetrics] = field(default_factory=dict)
     measured_step: dict[str, StepMetrics] = field(default_factory=dict)
 
@@ -477,6 +562,7 @@ class TuneReport:
                 return round(v, 3) if math.isfinite(v) else None
             return {"phase_margin_deg": fin(x.phase_margin_deg), "gain_margin_db": fin(x.gain_margin_db),
                     "crossover_hz": fin(x.crossover_hz), "isolation_1hz_db": fin(x.isolation_db),
+                    "isolation_1hz_feedforward_db": fin(x.isolation_ff_db),
                     "stable": x.stable}
 
         return {
@@ -487,8 +573,10 @@ class TuneReport:
                          for a, r in self.responses.items()},
             "current": gains_config(self.current) if self.current else None,
             "current_margins": {a: m(x) for a, x in self.current_margins.items()},
+            "current_margins_measured": {a: m(x) for a, x in self.current_measured_margins.items()},
             "tuned": None if self.design is None else gains_config(self.design.gains),
             "tuned_margins": {} if self.design is None else {a: m(x) for a, x in self.design.per_axis.items()},
+            "tuned_margins_measured": {a: m(x) for a, x in self.tuned_measured_margins.items()},
             "required": None if self.design is None else {"phase_margin_deg": self.design.phase_margin_deg,
                                                           "gain_margin_db": self.design.gain_margin_db},
             "predicted_step": {a: _finite(vars(s)) for a, s in self.predicted_step.items()},
@@ -615,13 +703,22 @@ def tune(app: Any, runner: AppRunner, *, amplitude_deg: float = 3.0, phase_margi
                                "the other axes); keep the vehicle still and run again")
         report.responses[axis] = resp
         report.models[axis] = check_model(axis, fit_plant(resp))
-    report.design = design_gains(report.models, phase_margin_deg, gain_margin_db)
-    report.current_margins = {a: margins(m, report.current[a]) for a, m in report.models.items()}
+    via = report.via_command = angles_via_command(app.motors)
+    report.design = design_gains(report.models, phase_margin_deg, gain_margin_db, report.responses, via,
+                                 feedforward=bool(stab.p.feedforward))
+    report.current_margins = {a: margins(m, report.current[a], via_command=a in via)
+                              for a, m in report.models.items()}
+    report.current_measured_margins = {a: measured_margins(r, report.current[a], a in via)
+                                       for a, r in report.responses.items()}
+    report.tuned_measured_margins = {a: measured_margins(r, report.design.gains[a], a in via)
+                                     for a, r in report.responses.items()}
     for axis, model in report.models.items():
         g = report.design.gains[axis]
-        # long enough to settle: a few periods of the crossover (a servo path's is a few Hz)
-        duration = max(0.6, 3.0 / report.design.per_axis[axis].crossover_hz)
-        t, y = predicted_step(model, g, step_deg, duration_s=duration, max_rate_dps=stab.p.max_rate_dps)
+        # long enough to settle: a few periods of the crossover (a servo path's is a few Hz) and a few
+        # time constants of the angle loop
+        duration = min(5.0, max(0.6, 3.0 / report.design.per_axis[axis].crossover_hz, 4.0 / g.angle_gain_per_s))
+        t, y = predicted_step(model, g, step_deg, duration_s=duration, max_rate_dps=stab.p.max_rate_dps,
+                              via_command=axis in via)
         report.predicted_step[axis] = step_metrics(t, y, 0.0, step_deg)
         if measure:
             times, angles, start = measure_step(app, runner, axis, g, step_deg, duration_s=duration)
@@ -633,22 +730,34 @@ def describe(report: TuneReport) -> str:
     lines = [f"{axis} plant: {model.describe()}" for axis, model in report.models.items()]
 
     def m(x: Margins) -> str:
-        gm = "inf" if not math.isfinite(x.gain_margin_db) else f"{x.gain_margin_db:.1f} dB"
+        gm = "inf" if x.gain_margin_db == math.inf else f"{x.gain_margin_db:.1f} dB"
         state = "" if x.stable else "  UNSTABLE"
         return (f"phase margin {x.phase_margin_deg:.1f}°, gain margin {gm}, crossover {x.crossover_hz:.1f} Hz, "
-                f"isolation at 1 Hz {x.isolation_db:.1f} dB{state}")
+                f"isolation at 1 Hz {x.isolation_db:.1f} dB (with feedforward {x.isolation_ff_db:.1f} dB){state}")
+
+    def measured(x: Margins | None) -> str:
+        if x is None:
+            return ""
+
+        def v(value: float, unit: str) -> str:
+            return f"{value:.1f}{unit}" if math.isfinite(value) else "beyond the band"
+        return (f"on the measured response: phase margin {v(x.phase_margin_deg, '°')}, "
+                f"gain margin {v(x.gain_margin_db, ' dB')}")
+
+    def block(gains: dict[str, Gains], model: dict[str, Margins], meas: dict[str, Margins]) -> None:
+        for axis, x in model.items():
+            pad = " " * (len(axis) + 2)
+            lines.append(f"  {axis}: {gains[axis].describe()}")
+            lines.append(f"  {pad}model: {m(x)}")
+            if axis in meas:
+                lines.append(f"  {pad}{measured(meas[axis])}")
     if report.current:
         lines.append("current gains:")
-        for axis, x in report.current_margins.items():
-            lines.append(f"  {axis}: {report.current[axis].describe()}")
-            lines.append(f"  {' ' * len(axis)}  {m(x)}")
+        block(report.current, report.current_margins, report.current_measured_margins)
     if report.design is not None:
         d = report.design
         lines.append(f"tuned gains (>= {d.phase_margin_deg:g}° phase, >= {d.gain_margin_db:g} dB gain margin):")
-        for axis, x in d.per_axis.items():
-            g = d.gains[axis]
-            lines.append(f"  {axis}: {g.describe()}")
-            lines.append(f"  {' ' * len(axis)}  {m(x)}")
+        block(d.gains, d.per_axis, report.tuned_measured_margins)
     for axis, s in report.predicted_step.items():
         lines.append(f"{axis} step {s.target_deg:g}°: predicted {s.describe()}")
         if axis in report.measured_step:

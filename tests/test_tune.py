@@ -269,3 +269,36 @@ def test_tune_sim_on_the_servo_path_writes_per_axis_gains_that_keep_the_margins(
     iso, iso_hand = measured_isolation_db(cfg, plant, "pitch"), measured_isolation_db(hand, plant, "pitch")
     assert iso <= iso_hand + 3.0, (iso, iso_hand)
     assert iso < -10.0, iso
+
+
+def _response(h, freqs=tuning.EXPERIMENT_FREQS_HZ) -> tuning.AxisResponse:
+    w = 2 * np.pi * np.array(freqs)
+    return tuning.AxisResponse("pitch", tuple(freqs), tuple(h(1j * w)), 0.0)
+
+
+def test_margins_on_the_measured_response_agree_with_the_model_where_it_fits() -> None:
+    model = tuning.PlantModel(0.95, 0.006, 0.005)
+    resp = _response(lambda s: model.gain * np.exp(-s * model.delay_s) / (1 + s * model.time_constant_s))
+    g = tuning.design_gains({"pitch": model}).gains["pitch"]
+    on_model, on_data = tuning.margins(model, g), tuning.measured_margins(resp, g)
+    assert on_data.phase_margin_deg == pytest.approx(on_model.phase_margin_deg, abs=3.0)
+    assert on_data.gain_margin_db == pytest.approx(on_model.gain_margin_db, abs=1.0)
+    assert on_data.isolation_db == pytest.approx(on_model.isolation_db, abs=0.5)
+    # a band that ends below the loop's crossover cannot tell its margins: unknown, not "none"
+    low = _response(lambda s: model.gain * np.exp(-s * model.delay_s) / (1 + s * model.time_constant_s),
+                    freqs=(1.0, 2.0, 3.0))
+    assert math.isnan(tuning.measured_margins(low, g).phase_margin_deg)
+
+
+def test_a_resonance_the_lag_model_misses_is_held_to_the_margins_by_the_measured_points() -> None:
+    # a drive whose velocity loop is second order (a PI loop on the frame's inertia: 13 Hz, ζ 0.7, with
+    # its zero): the lag + delay fit passes (~23 %), but its margins alone overstate the loop's
+    wn, zeta = 2 * np.pi * 13.0, 0.7
+    resp = _response(lambda s: np.exp(-0.004 * s) * wn**2 * (1 + s / (2 * wn)) / (s**2 + 2 * zeta * wn * s + wn**2))
+    model = tuning.check_model("pitch", tuning.fit_plant(resp))
+    model_only = tuning.design_gains({"pitch": model}).gains["pitch"]
+    assert tuning.measured_margins(resp, model_only).phase_margin_deg < 45.0
+    d = tuning.design_gains({"pitch": model}, responses={"pitch": resp})
+    on_data = tuning.measured_margins(resp, d.gains["pitch"])
+    assert on_data.phase_margin_deg >= 45.0 and on_data.gain_margin_db >= 6.0
+    assert d.per_axis["pitch"].phase_margin_deg >= 45.0
