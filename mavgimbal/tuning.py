@@ -3,8 +3,8 @@
 **Experiment** (`FrequencyResponseExperiment`): the app runs as always, with this object in the
 stabilizer's place for a few seconds per axis. It commands the axis' joint rate as a stepped sine —
 at each frequency of the band (`experiment_freqs`), one period to settle, then whole periods
-measured — whose angle
-amplitude is `amplitude_deg` (±3°) and whose rate amplitude is capped at `max_rate_dps`, plus a weak
+measured — whose angle amplitude is `amplitude_deg` (±3°) and whose rate amplitude is capped at
+`max_rate_dps`, plus a weak
 hold on the joint angle so the axis does not wander. The gyro's rate about the axis (pitch frame y
 for pitch, z for yaw at pitch 0) is demodulated against the command at each frequency (a lock-in:
 Σ y·e^{−jωt} / Σ u·e^{−jωt}), which gives the frequency response of everything between the
@@ -42,7 +42,9 @@ backends the yaw angle is measured through the commanded joint, which changes bo
 
 **Design** (`design_gains`): each axis has its own gains (`stabilizer.pitch_*`, `stabilizer.yaw_*`),
 chosen on its own identified model: of a grid of (ka, kp, ki), those whose loop has at least
-`phase_margin_deg` and `gain_margin_db`, the one with the best isolation at 1 Hz. The margins are the
+`phase_margin_deg` and `gain_margin_db`, the one with the best isolation at 1 Hz (with the autopilot's
+rate feedforward when the stabilizer uses it; of those within 0.5 dB of the best, the stiffest angle
+loop, for pointing). The margins are the
 classical ones of L (phase margin at each gain crossover, gain margin at each phase crossover of
 −180°), computed on a fine frequency grid. The same loop closed around the *measured* points
 (`measured_margins`, interpolated in log frequency) must keep the margins as well wherever its

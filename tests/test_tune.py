@@ -242,8 +242,9 @@ def test_servo_path_is_identified_in_its_band_and_its_design_holds_in_the_sample
         t += DT
     assert abs(angle) < math.radians(5.0)
     measured_db = 10 * math.log10(err_sq / sway_sq)
-    # feedforward removes most of the sway: the loop's own isolation is the bound the design states
-    assert measured_db <= predicted.isolation_db + 3.0, (measured_db, predicted.isolation_db)
+    # with the feedforward the isolation is (1 − G)/(1 + L): what the design predicts, within 3 dB
+    assert abs(measured_db - predicted.isolation_ff_db) < 3.0, (measured_db, predicted.isolation_ff_db)
+    assert predicted.isolation_ff_db < predicted.isolation_db
 
 
 @pytest.mark.slow
@@ -302,3 +303,18 @@ def test_a_resonance_the_lag_model_misses_is_held_to_the_margins_by_the_measured
     on_data = tuning.measured_margins(resp, d.gains["pitch"])
     assert on_data.phase_margin_deg >= 45.0 and on_data.gain_margin_db >= 6.0
     assert d.per_axis["pitch"].phase_margin_deg >= 45.0
+
+
+def test_an_angle_measured_through_the_command_is_held_by_the_command_not_the_camera() -> None:
+    # the servo backends' yaw: heading + commanded joint. A stiff angle loop then holds the command and the
+    # camera lags it by 1 − G: with feedforward its isolation is worse than a soft one's; through the
+    # camera's own angle (the IMU, or encoders) the stiff loop is the better one
+    servo = tuning.PlantModel(0.99, 0.022, 0.036)
+    soft, stiff = tuning.Gains(2.5, 0.57, 14.6), tuning.Gains(11.0, 0.72, 13.9)
+    via = {g: tuning.margins(servo, g, via_command=True) for g in (soft, stiff)}
+    direct = {g: tuning.margins(servo, g) for g in (soft, stiff)}
+    assert via[stiff].isolation_ff_db > via[soft].isolation_ff_db + 3.0
+    assert direct[stiff].isolation_ff_db < direct[soft].isolation_ff_db
+    d = tuning.design_gains({"yaw": servo}, via_command=frozenset({"yaw"}))
+    assert d.gains["yaw"].angle_gain_per_s < stiff.angle_gain_per_s
+    assert d.per_axis["yaw"].phase_margin_deg >= 45.0 and d.per_axis["yaw"].gain_margin_db >= 6.0
