@@ -85,7 +85,6 @@ MAX_FIT_RESIDUAL_M_S2 = 0.05  # RMS of |corrected| − g over the six positions 
 AWAIT_S = 120.0  # longest wait for the operator
 MISPLACED_S = 10.0  # confirmed but not in the position for this long: refused
 JOINT_ZERO_S = 1.0
-MAX_PITCH_ZERO_DEG = 45.0  # a larger encoder offset at the level camera is a mounting problem
 
 # (name, what to do, the axis that points down (0 x, 1 y, 2 z), the sign of its specific force)
 SIX_POSITIONS: tuple[tuple[str, str, int, int], ...] = (
@@ -631,16 +630,13 @@ def _joint_zeros(ses: _Session, motors_config: dict[str, Any] | None, backend: s
     true_pitch = _camera_pitch_in_vehicle_rad(acc, carrier, joints[1])
     zero = _zero_offset_turns(od["pitch"], joints[0], true_pitch, directions["pitch"])
     off_deg = math.degrees(joints[0] - true_pitch)
-    ok = abs(off_deg) <= MAX_PITCH_ZERO_DEG
+    # (an absolute encoder's magnet sits at any angle: every offset is a valid one)
     ses.rep.steps.append(StepResult(
-        "joint_zero_pitch", ok, f"camera at {math.degrees(true_pitch):+.2f}° to the vehicle "
+        "joint_zero_pitch", True, f"camera at {math.degrees(true_pitch):+.2f}° to the vehicle "
         f"({'its attitude from the autopilot' if carrier is not None else 'assumed level'}), encoder reads "
-        f"{math.degrees(joints[0]):+.2f}°: zero offset {off_deg:+.2f}°, zero_offset_turns {zero:+.5f}"
-        + ("" if ok else f" (over {MAX_PITCH_ZERO_DEG:.0f}°: check the encoder's mounting)"),
+        f"{math.degrees(joints[0]):+.2f}°: zero offset {off_deg:+.2f}°, zero_offset_turns {zero:+.5f}",
         {"zero_offset_deg": off_deg, "zero_offset_turns": zero, "camera_pitch_deg": math.degrees(true_pitch),
          "vehicle_attitude": carrier is not None}))
-    if not ok:
-        return
     ses.rep.config_changes["motors.odrive.pitch.zero_offset_turns"] = round(zero, 6)
     # yaw: the camera turned by hand to look along the nose
     if not ses.operator.attended:
