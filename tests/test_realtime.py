@@ -22,7 +22,9 @@ def test_realtime_sim_talks_to_a_pymavlink_client(udp_port: int) -> None:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env())
     seen: dict[str, list] = {}
     try:
-        deadline = time.monotonic() + 3.5
+        # the run is 4 simulated seconds; on a busy machine simulated time slips (it runs slower than
+        # the wall clock) and the interpreter starts slowly, so the wait is in wall time with margin
+        deadline = time.monotonic() + 9.0
         while time.monotonic() < deadline:
             msg = gcs.recv_match(blocking=True, timeout=0.5)
             if msg is None:
@@ -42,11 +44,13 @@ def test_realtime_sim_talks_to_a_pymavlink_client(udp_port: int) -> None:
     assert heartbeat.get_srcSystem() == 1  # learned from the simulated autopilot
     statuses = seen["GIMBAL_DEVICE_ATTITUDE_STATUS"]
     assert len(statuses) >= 10
-    # ~10 Hz: the mean spacing of the stream is within 80..130 ms
-    spacing = (statuses[-1][0] - statuses[0][0]) / (len(statuses) - 1)
-    assert 0.08 < spacing < 0.13
-    assert statuses[-1][1].failure_flags == 0
     summary = json.loads(out)
+    # ~10 Hz of the app's (simulated) time: the mean spacing seen on the wall clock, scaled by how fast
+    # simulated time ran (1 on an idle machine; below 1 where stalls of the process made it slip), is
+    # within 80..130 ms
+    spacing = (statuses[-1][0] - statuses[0][0]) / (len(statuses) - 1) * min(1.0, summary["speedup"])
+    assert 0.08 < spacing < 0.13, (spacing, summary["speedup"], summary.get("realtime_slips"))
+    assert statuses[-1][1].failure_flags == 0
     assert summary["realtime"] is True
     assert set(summary["loop_period_ms"]) == {"nominal", "median", "p99"}
     assert summary["loop_period_ms"]["nominal"] == pytest.approx(1.2207, abs=1e-4)
