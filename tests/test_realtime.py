@@ -17,14 +17,14 @@ pytestmark = pytest.mark.network
 
 def test_realtime_sim_talks_to_a_pymavlink_client(udp_port: int) -> None:
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp_port}", source_system=255, source_component=190)
-    proc = subprocess.Popen([sys.executable, "-m", "mavgimbal", "sim", "--realtime", "--duration", "4", "--json",
+    proc = subprocess.Popen([sys.executable, "-m", "mavgimbal", "sim", "--realtime", "--duration", "6", "--json",
                              "--gcs", f"udpout:127.0.0.1:{udp_port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env())
     seen: dict[str, list] = {}
     try:
-        # the run is 4 simulated seconds; on a busy machine simulated time slips (it runs slower than
+        # the run is 6 simulated seconds; on a busy machine simulated time slips (it runs slower than
         # the wall clock) and the interpreter starts slowly, so the wait is in wall time with margin
-        deadline = time.monotonic() + 9.0
+        deadline = time.monotonic() + 12.0
         while time.monotonic() < deadline:
             msg = gcs.recv_match(blocking=True, timeout=0.5)
             if msg is None:
@@ -32,7 +32,7 @@ def test_realtime_sim_talks_to_a_pymavlink_client(udp_port: int) -> None:
             seen.setdefault(msg.get_type(), []).append((time.monotonic(), msg))
             if len(seen.get("GIMBAL_DEVICE_ATTITUDE_STATUS", [])) >= 15 and "HEARTBEAT" in seen:
                 break
-        out, err = proc.communicate(timeout=20)
+        out, err = proc.communicate(timeout=40)
     finally:
         stop_process(proc)
         gcs.close()

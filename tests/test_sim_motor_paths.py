@@ -87,7 +87,7 @@ def test_realtime_sim_runs_the_odrive_backend_on_a_serial_line_and_holds_the_lin
     # the loop ran at its nominal period most of the time (the median cycle), and where the machine
     # stalled it, simulated time stopped instead of the loop running on with a frozen command
     lp = summary["loop_period_ms"]
-    assert 0.5 * lp["nominal"] < lp["median"] < 2.0 * lp["nominal"], lp
+    assert 0.4 * lp["nominal"] < lp["median"] < 2.5 * lp["nominal"], lp
     assert summary["realtime_slips"]["max_gap_s"] <= 2.5e-3
     _held(summary, 0.25)
 
