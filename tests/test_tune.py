@@ -242,8 +242,9 @@ def test_servo_path_is_identified_in_its_band_and_its_design_holds_in_the_sample
         t += DT
     assert abs(angle) < math.radians(5.0)
     measured_db = 10 * math.log10(err_sq / sway_sq)
-    # feedforward removes most of the sway: the loop's own isolation is the bound the design states
-    assert measured_db <= predicted.isolation_db + 3.0, (measured_db, predicted.isolation_db)
+    # with the feedforward the isolation is (1 − G)/(1 + L): what the design predicts, within 3 dB
+    assert abs(measured_db - predicted.isolation_ff_db) < 3.0, (measured_db, predicted.isolation_ff_db)
+    assert predicted.isolation_ff_db < predicted.isolation_db
 
 
 @pytest.mark.slow
@@ -269,3 +270,51 @@ def test_tune_sim_on_the_servo_path_writes_per_axis_gains_that_keep_the_margins(
     iso, iso_hand = measured_isolation_db(cfg, plant, "pitch"), measured_isolation_db(hand, plant, "pitch")
     assert iso <= iso_hand + 3.0, (iso, iso_hand)
     assert iso < -10.0, iso
+
+
+def _response(h, freqs=tuning.EXPERIMENT_FREQS_HZ) -> tuning.AxisResponse:
+    w = 2 * np.pi * np.array(freqs)
+    return tuning.AxisResponse("pitch", tuple(freqs), tuple(h(1j * w)), 0.0)
+
+
+def test_margins_on_the_measured_response_agree_with_the_model_where_it_fits() -> None:
+    model = tuning.PlantModel(0.95, 0.006, 0.005)
+    resp = _response(lambda s: model.gain * np.exp(-s * model.delay_s) / (1 + s * model.time_constant_s))
+    g = tuning.design_gains({"pitch": model}).gains["pitch"]
+    on_model, on_data = tuning.margins(model, g), tuning.measured_margins(resp, g)
+    assert on_data.phase_margin_deg == pytest.approx(on_model.phase_margin_deg, abs=3.0)
+    assert on_data.gain_margin_db == pytest.approx(on_model.gain_margin_db, abs=1.0)
+    assert on_data.isolation_db == pytest.approx(on_model.isolation_db, abs=0.5)
+    # a band that ends below the loop's crossover cannot tell its margins: unknown, not "none"
+    low = _response(lambda s: model.gain * np.exp(-s * model.delay_s) / (1 + s * model.time_constant_s),
+                    freqs=(1.0, 2.0, 3.0))
+    assert math.isnan(tuning.measured_margins(low, g).phase_margin_deg)
+
+
+def test_a_resonance_the_lag_model_misses_is_held_to_the_margins_by_the_measured_points() -> None:
+    # a drive whose velocity loop is second order (a PI loop on the frame's inertia: 13 Hz, ζ 0.7, with
+    # its zero): the lag + delay fit passes (~23 %), but its margins alone overstate the loop's
+    wn, zeta = 2 * np.pi * 13.0, 0.7
+    resp = _response(lambda s: np.exp(-0.004 * s) * wn**2 * (1 + s / (2 * wn)) / (s**2 + 2 * zeta * wn * s + wn**2))
+    model = tuning.check_model("pitch", tuning.fit_plant(resp))
+    model_only = tuning.design_gains({"pitch": model}).gains["pitch"]
+    assert tuning.measured_margins(resp, model_only).phase_margin_deg < 45.0
+    d = tuning.design_gains({"pitch": model}, responses={"pitch": resp})
+    on_data = tuning.measured_margins(resp, d.gains["pitch"])
+    assert on_data.phase_margin_deg >= 45.0 and on_data.gain_margin_db >= 6.0
+    assert d.per_axis["pitch"].phase_margin_deg >= 45.0
+
+
+def test_an_angle_measured_through_the_command_is_held_by_the_command_not_the_camera() -> None:
+    # the servo backends' yaw: heading + commanded joint. A stiff angle loop then holds the command and the
+    # camera lags it by 1 − G: with feedforward its isolation is worse than a soft one's; through the
+    # camera's own angle (the IMU, or encoders) the stiff loop is the better one
+    servo = tuning.PlantModel(0.99, 0.022, 0.036)
+    soft, stiff = tuning.Gains(2.5, 0.57, 14.6), tuning.Gains(11.0, 0.72, 13.9)
+    via = {g: tuning.margins(servo, g, via_command=True) for g in (soft, stiff)}
+    direct = {g: tuning.margins(servo, g) for g in (soft, stiff)}
+    assert via[stiff].isolation_ff_db > via[soft].isolation_ff_db + 3.0
+    assert direct[stiff].isolation_ff_db < direct[soft].isolation_ff_db
+    d = tuning.design_gains({"yaw": servo}, via_command=frozenset({"yaw"}))
+    assert d.gains["yaw"].angle_gain_per_s < stiff.angle_gain_per_s
+    assert d.per_axis["yaw"].phase_margin_deg >= 45.0 and d.per_axis["yaw"].gain_margin_db >= 6.0
