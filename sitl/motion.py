@@ -57,6 +57,9 @@ class SineAxis:
                 -self.amplitude_rad * w * w * math.sin(arg))
 
 
+_STILL = (0.0, 0.0, 0.0)  # angle, rate and acceleration of an axis without sines
+
+
 class EulerSwayMotion:
     """A carrier whose roll, pitch and yaw are each a sum of sines (zero sines: a still carrier).
 
@@ -82,8 +85,10 @@ class EulerSwayMotion:
         return a, da, dda
 
     def truth(self, t_s: float) -> CarrierTruth:
-        return euler_truth(t_s, self._sum(self.roll, t_s), self._sum(self.pitch, t_s), self._sum(self.yaw, t_s),
-                           self.yaw0_rad)
+        # (an axis without sines is still: most profiles sway one or two axes)
+        return euler_truth(t_s, self._sum(self.roll, t_s) if self.roll else _STILL,
+                           self._sum(self.pitch, t_s) if self.pitch else _STILL,
+                           self._sum(self.yaw, t_s) if self.yaw else _STILL, self.yaw0_rad)
 
 
 def euler_truth(t_s: float, roll_d: tuple[float, float, float], pitch_d: tuple[float, float, float],
