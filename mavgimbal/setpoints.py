@@ -179,13 +179,16 @@ class SetpointShaper:
     * ``yaw_vehicle_rad`` / ``yaw_vehicle_rate_rad_s``: the yaw reference relative to the vehicle, and
       ``yaw_earth_rad`` / ``yaw_earth_rate_rad_s`` relative to North — None when that needs the heading
       and it is unknown;
-    * ``at_pitch_limit``, ``at_yaw_limit``, ``yaw_earth_unavailable``, ``rates_expired``, ``mode``.
+    * ``at_pitch_limit``, ``at_yaw_limit``, ``yaw_earth_unavailable``, ``rates_expired``, ``mode``;
+    * ``pitch_ref`` / ``yaw_ref``: the two references themselves (``angle_rad``, ``rate_rad_s``,
+      ``accel_rad_s2``; the properties above read them), for the stabilizer's every cycle: attribute
+      reads cost less than property calls. Read only: the shaper owns them.
     """
 
     def __init__(self, params: ShaperParams | None = None) -> None:
         self.params = params or ShaperParams()
-        self._pitch = _Axis()
-        self._yaw = _Axis()
+        self.pitch_ref = _Axis()
+        self.yaw_ref = _Axis()
         self._initialized = False
         self.stabilize = True
         self.mode = SetpointMode.NEUTRAL
@@ -212,34 +215,34 @@ class SetpointShaper:
 
     @property
     def pitch_rad(self) -> float:
-        return self._pitch.angle_rad
+        return self.pitch_ref.angle_rad
 
     @property
     def pitch_rate_rad_s(self) -> float:
-        return self._pitch.rate_rad_s
+        return self.pitch_ref.rate_rad_s
 
     @property
     def pitch_accel_rad_s2(self) -> float:
-        return self._pitch.accel_rad_s2
+        return self.pitch_ref.accel_rad_s2
 
     @property
     def yaw_rad(self) -> float:
-        return self._yaw.angle_rad
+        return self.yaw_ref.angle_rad
 
     @property
     def yaw_rate_rad_s(self) -> float:
-        return self._yaw.rate_rad_s
+        return self.yaw_ref.rate_rad_s
 
     @property
     def yaw_accel_rad_s2(self) -> float:
-        return self._yaw.accel_rad_s2
+        return self.yaw_ref.accel_rad_s2
 
     # ------------------------------------------------------------ the cycle
 
     def reset(self, camera_pitch_rad: float, camera_yaw_vehicle_rad: float) -> None:
         """Start (again) from the camera's measured attitude, at rest, stabilized, vehicle frame."""
-        self._pitch.reset(camera_pitch_rad)
-        self._yaw.reset(wrap_pi(camera_yaw_vehicle_rad))
+        self.pitch_ref.reset(camera_pitch_rad)
+        self.yaw_ref.reset(wrap_pi(camera_yaw_vehicle_rad))
         self.stabilize = True
         self.yaw_frame = YawFrame.VEHICLE
         self._initialized = True
@@ -269,11 +272,11 @@ class SetpointShaper:
             # (keeping the rates: the carrier's motion between the two spaces is unknown here, and a
             # rate reset would be a step to the motors)
             if stabilize:
-                self._pitch.angle_rad = camera_pitch_rad
-                self._yaw.angle_rad = wrap_pi(camera_yaw_vehicle_rad)
+                self.pitch_ref.angle_rad = camera_pitch_rad
+                self.yaw_ref.angle_rad = wrap_pi(camera_yaw_vehicle_rad)
             else:
-                self._pitch.angle_rad = frame_pitch_rad
-                self._yaw.angle_rad = wrap_pi(frame_yaw_rad)
+                self.pitch_ref.angle_rad = frame_pitch_rad
+                self.yaw_ref.angle_rad = wrap_pi(frame_yaw_rad)
             self.yaw_frame = YawFrame.VEHICLE
             self.stabilize = stabilize
 
@@ -319,16 +322,16 @@ class SetpointShaper:
         if want_frame is not self.yaw_frame:
             if heading_rad is not None:
                 if want_frame is YawFrame.EARTH:
-                    self._yaw.angle_rad = wrap_pi(self._yaw.angle_rad + heading_rad)
-                    self._yaw.rate_rad_s += hr
+                    self.yaw_ref.angle_rad = wrap_pi(self.yaw_ref.angle_rad + heading_rad)
+                    self.yaw_ref.rate_rad_s += hr
                 else:
-                    self._yaw.angle_rad = wrap_pi(self._yaw.angle_rad - heading_rad)
-                    self._yaw.rate_rad_s -= hr
+                    self.yaw_ref.angle_rad = wrap_pi(self.yaw_ref.angle_rad - heading_rad)
+                    self.yaw_ref.rate_rad_s -= hr
                 self.yaw_frame = want_frame
             elif want_frame is YawFrame.VEHICLE:
                 # leaving a frozen earth frame without a heading: restart from the measured yaw, rate
                 # kept (the heading rate is unknown, taken as 0)
-                self._yaw.angle_rad = wrap_pi(camera_yaw_vehicle_rad)
+                self.yaw_ref.angle_rad = wrap_pi(camera_yaw_vehicle_rad)
                 self.yaw_frame = YawFrame.VEHICLE
             else:
                 yaw_frozen = True  # stay in the vehicle frame, stopped, until the heading is known
@@ -339,7 +342,7 @@ class SetpointShaper:
         # ---- pitch
         lo = p.pitch_min_rad
         hi = p.pitch_max_rad
-        ax = self._pitch
+        ax = self.pitch_ref
         amax = p.pitch_max_accel_rad_s2
         if pitch_target is not None:
             clamped = _clamp(pitch_target, lo, hi)
@@ -352,7 +355,7 @@ class SetpointShaper:
                                                   ax.angle_rad - lo, hi - ax.angle_rad)
 
         # ---- yaw
-        ax = self._yaw
+        ax = self.yaw_ref
         amax = p.yaw_max_accel_rad_s2
         earth = self.yaw_frame is YawFrame.EARTH
         # yaw relative to the vehicle, where the limits live (the earth frame needs the heading)

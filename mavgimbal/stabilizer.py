@@ -246,6 +246,7 @@ class Stabilizer:
         self._yaw_lim = (-math.inf, math.inf) if p.yaw_continuous else (r(p.yaw_min_deg), r(p.yaw_max_deg))
         self._lever = lever if any(lever) else None
         self._feedforward = p.feedforward
+        self._divisor = p.control_divisor
 
     def apply_config(self, section_cfg: dict[str, Any]) -> None:
         """New values of the `stabilizer` section (a MAVLink PARAM_SET), used from the next control cycle.
@@ -346,9 +347,13 @@ class Stabilizer:
 
     def update(self, sample: ImuSample, setpoint: GimbalSetpoint, carrier: CarrierState | None,
                joints_rad: tuple[float, float] | None) -> MotorCommand:
-        p = self.p
         now = sample.t_s
-        dt = SAMPLE_PERIOD_S if self._last_t is None else min(max(now - self._last_t, 1e-4), 0.05)
+        last = self._last_t
+        if last is None:
+            dt = SAMPLE_PERIOD_S
+        else:  # the interval, within 0.1 ms .. 50 ms (comparisons: cheaper than min/max calls)
+            dt = now - last
+            dt = 1e-4 if dt < 1e-4 else 0.05 if dt > 0.05 else dt
         self._last_t = now
         carrier_rates = self._fuse_carrier(carrier, now)
         heading = self.heading_rad
@@ -412,13 +417,14 @@ class Stabilizer:
             self.camera_yaw_vehicle_rad = jy
 
         self._cycle += 1
-        if (self._cycle - 1) % p.control_divisor:
+        div = self._divisor
+        if div != 1 and (self._cycle - 1) % div:
             return self._cmd  # between control cycles the last command stands
-        dtc = dt * p.control_divisor
+        dtc = dt * div
         if dt > _GAP_S:
             # the IMU was silent (the app held the motors): do not integrate the loops across the gap —
             # one integrator step of a stiff rate loop over 50 ms would spin the camera — start them afresh
-            dtc = SAMPLE_PERIOD_S * p.control_divisor
+            dtc = SAMPLE_PERIOD_S * div
             self._i_y = self._i_z = 0.0
 
         sh = self.shaper
@@ -430,14 +436,16 @@ class Stabilizer:
             return self._cmd
         self.retracted = False
 
-        # ---- angle loops -> Euler-rate references (earth-referenced pitch and yaw rates)
-        pitch_rate_ref = sh.pitch_rate_rad_s + self._ka_p * (sh.pitch_rad - pitch)
+        # ---- angle loops -> Euler-rate references (earth-referenced pitch and yaw rates); the shaped
+        # references read from the shaper's reference values (attributes: no property call per cycle)
+        ref_p, ref_yaw = sh.pitch_ref, sh.yaw_ref
+        pitch_rate_ref = ref_p.rate_rad_s + self._ka_p * (ref_p.angle_rad - pitch)
         if sh.yaw_frame is YawFrame.EARTH:
-            yaw_rate_ref = sh.yaw_rate_rad_s + self._ka_y * wrap_pi(sh.yaw_rad - self.camera_yaw_earth_rad)
+            yaw_rate_ref = ref_yaw.rate_rad_s + self._ka_y * wrap_pi(ref_yaw.angle_rad - self.camera_yaw_earth_rad)
         else:
             # follow: the vehicle's own yaw rate (when known) plus the shaped motion relative to it
-            yaw_rate_ref = sh.yaw_rate_rad_s + (self._heading_rate if heading is not None else 0.0) \
-                + self._ka_y * wrap_pi(sh.yaw_rad - self.camera_yaw_vehicle_rad)
+            yaw_rate_ref = ref_yaw.rate_rad_s + (self._heading_rate if heading is not None else 0.0) \
+                + self._ka_y * wrap_pi(ref_yaw.angle_rad - self.camera_yaw_vehicle_rad)
         m = self._max_rate
         pitch_rate_ref = m if pitch_rate_ref > m else -m if pitch_rate_ref < -m else pitch_rate_ref
         yaw_rate_ref = m if yaw_rate_ref > m else -m if yaw_rate_ref < -m else yaw_rate_ref

@@ -39,7 +39,6 @@ from operator import xor
 from typing import Any
 
 from mavgimbal.link import MemoryTransport
-from mavgimbal.motors.odrive import checksum
 from sitl.pty_line import PtyDeviceEnd
 
 TWO_PI = 2.0 * math.pi
@@ -54,6 +53,12 @@ MOTOR_ERROR_CURRENT_LIMIT_VIOLATION = 0x1000
 ENCODER_ERROR_ABS_SPI_COM_FAIL = 0x80
 MAX_LINE_LENGTH = 256
 FIRMWARE = (0, 5, 6)
+
+
+def _checksum(body: bytes) -> int:
+    """XOR of the bytes before the ``*`` (the firmware's GCode-style line checksum). The board's own:
+    a twin that borrowed the backend's would no longer show a bug in it as a mismatch."""
+    return reduce(xor, body, 0)
 
 
 @dataclass
@@ -183,7 +188,7 @@ class SimulatedOdrive:
         self._out: list[bytes] = []  # replies of this service call, written at once
         # ``v <axis> `` as it starts a velocity line, and the XOR of those four bytes (see `_fast_velocity`)
         self._v_prefix = {b"v %d " % n: n for n in range(len(self.axes))}
-        self._v_prefix_ck = [reduce(xor, b"v %d " % n, 0) for n in range(len(self.axes))]
+        self._v_prefix_ck = [_checksum(b"v %d " % n) for n in range(len(self.axes))]
 
     # ------------------------------------------------------------ wiring
 
@@ -303,7 +308,7 @@ class SimulatedOdrive:
             return False
         value_text = line[4:star]
         tail = line[star + 1:]
-        if not tail.isdigit() or int(tail) != self._v_prefix_ck[n] ^ checksum(value_text):
+        if not tail.isdigit() or int(tail) != self._v_prefix_ck[n] ^ _checksum(value_text):
             return False
         try:
             value = float(value_text)  # fails on a second number (feed-forward) or a ';' comment
@@ -320,7 +325,7 @@ class SimulatedOdrive:
         self._respond_bytes(text.encode("ascii"), with_checksum)
 
     def _respond_bytes(self, body: bytes, with_checksum: bool) -> None:
-        out = body + (b"*%d\r\n" % checksum(body) if with_checksum else b"\r\n")
+        out = body + (b"*%d\r\n" % _checksum(body) if with_checksum else b"\r\n")
         if self.garble_share and self._rng.random() < self.garble_share:
             out = self._garble(out[:-2]) + b"\r\n"
         self.counters["replies"] += 1
@@ -336,7 +341,7 @@ class SimulatedOdrive:
         use_ck = star >= 0
         if use_ck:
             tail = line[star + 1:].strip()
-            if not tail.isdigit() or int(tail) != reduce(xor, line[:star], 0):
+            if not tail.isdigit() or int(tail) != _checksum(line[:star]):
                 self.counters["bad_checksum"] += 1
                 return
             line = line[:star]

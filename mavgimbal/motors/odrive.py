@@ -155,8 +155,8 @@ def failure_flags_of(axis_error: int, motor_error: int = 0, encoder_error: int =
 def checksum(body: bytes) -> int:
     """XOR of the bytes before the '*' (ODrive ASCII protocol: a GCode-compatible checksum).
 
-    Memoised (a pure function of the bytes): in simulation both ends of the line run in one process and
-    each line's checksum is made by its sender and checked by its receiver, the second for free."""
+    Memoised (a pure function of the bytes): much of what the backend sums repeats on the line — the
+    error poll's reply ``0``, the feedback of joints at rest, a velocity that holds, the start-up lines."""
     return reduce(xor, body, 0)
 
 
@@ -392,7 +392,8 @@ class OdriveOutput:
             # the next one), so the cycles in between cost nothing
             if now + 1e-6 < self._next_send_s:
                 return
-            self._next_send_s = max(self._next_send_s + self._period_s, now - self._period_s)
+            nxt, period = self._next_send_s + self._period_s, self._period_s
+            self._next_send_s = nxt if nxt > now - period else now - period  # (max(), without the call)
             # send, then read: what has come back by now (on USB the replies to the batch before;
             # a board that answers at once, this batch's too)
             self._send_batch(cmd, now)
@@ -545,7 +546,8 @@ class OdriveOutput:
             self.counters["error_replies"] += 1
         if failed or " " not in text:
             # the error poll's reply (or its failure) closes a batch
-            self._outstanding = max(0, self._outstanding - 1)
+            if self._outstanding > 0:
+                self._outstanding -= 1
             batch, self._batch = self._batch, []
             t_s = self._batch_sent_s()
             if self.phase is Phase.FAULT:
