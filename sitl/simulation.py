@@ -395,7 +395,9 @@ class Simulation:
             self._follow_protocol_target(now_s)
         self.app.step()
         if self.motor_twin is not None:
-            self.motor_twin.service()  # the board's watchdogs (it answered the app's writes as they came)
+            # the board's watchdogs; on a pseudo-terminal (real time) also its answers to what arrived (on
+            # the in-memory line it answered the app's writes as they came)
+            self.motor_twin.service()
         r = plant_truth.r_earth_camera
         sp = -r[2][0]
         cam_pitch = math.asin(1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp))
