@@ -11,9 +11,11 @@
    same grid's best on all 7 (in-sample, flattering) is printed next to it for comparison. The peers
    (``ahrs-mahony``, ``ahrs-madgwick``, ``vqf``, ``imufusion``) run with their documented defaults,
    untuned, and are skipped when not installed.
-3. Cost: µs per sample of a single-process run over 20 s of experiment 4 (CPython, this machine).
+3. Cost: CPU µs per sample of a single-process run over 20 s of experiment 4 (CPython, this machine), every
+   estimator in the same run; ``--cost`` prints only this (target: the stabilizer's default <= 20).
 
     python bench/bench_estimators.py [--seeds 1 2 3] [--broad DIR] [--jobs 2] [--json]
+    python bench/bench_estimators.py --cost
 """
 
 from __future__ import annotations
@@ -80,9 +82,20 @@ def _broad_job(job: tuple[str, dict[str, Any] | None, str]) -> float:
 
 def _cost(name: str, params: dict[str, Any] | None = None) -> float:
     b = generate_imu(experiment("experiment4", pulse_seed=1), seed=1, duration_s=20.0)
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time: other load on the machine does not count
     estimate(name, b.gyr_rad_s, b.acc_m_s2, b.dt_s, params)
-    return (time.perf_counter() - t0) / len(b.t_s) * 1e6
+    return (time.process_time() - t0) / len(b.t_s) * 1e6
+
+
+def cost_only() -> int:
+    """µs per sample of every estimator of the registry, measured one after the other in this run."""
+    cost = {n: _cost(n) for n in ESTIMATORS}
+    print("cost per sample (µs), 20 s of experiment 4, one process, CPython:")
+    for n, c in cost.items():
+        print(f"  {n:<8}{c:6.1f}" + ("   <- the stabilizer's default" if n == DEFAULT else ""))
+    print(f"target: the default ({DEFAULT}) <= 20 µs per sample: {'met' if cost[DEFAULT] <= 20 else 'NOT met'} "
+          f"({cost[DEFAULT]:.1f}; {cost[DEFAULT] / cost['mahony']:.2f}x mahony's in this run)")
+    return 0
 
 
 def leave_one_out(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,7 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--broad", type=Path, default=DEFAULT_BROAD)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--cost", action="store_true", help="only the cost per sample of every estimator")
     args = p.parse_args(argv)
+    if args.cost:
+        return cost_only()
 
     ours = list(ESTIMATORS)
     peers = available_peers()
@@ -184,8 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         best = min(loto, key=lambda n: loto[n]["mean"])
         print(f"  LOTO mean below VQF's on the same trials: {'met' if loto[best]['mean'] < vqf else 'NOT met'} "
               f"({best} {loto[best]['mean']:.4f} vs vqf {vqf:.4f}; tilt {loto['tilt']['mean']:.4f})")
-    print(f"  tilt <= 20 us per sample: {'met' if cost['tilt'] <= 20 else 'NOT met'} ({cost['tilt']:.1f}); "
-          f"stabilizer default ({DEFAULT}) {cost[DEFAULT]:.1f}")
+    print(f"  <= 20 us per sample: tilt {'met' if cost['tilt'] <= 20 else 'NOT met'} ({cost['tilt']:.1f}); "
+          f"stabilizer default ({DEFAULT}) {'met' if cost[DEFAULT] <= 20 else 'NOT met'} ({cost[DEFAULT]:.1f})")
     if missing:
         print(f"  (skipped, not installed: {', '.join(missing)})")
     return 0

@@ -2,8 +2,8 @@
 
 For each experiment (still; pitch/swing; short accelerations; both) the IMU data of one seed runs
 through the gyro-only integral, the filtered accelerometer angle, the paper's compensation, the Kalman
-baseline (Q and R from the sensor's noise), our tilt and gimbal estimators and the
-stabilizer's default (mahony).
+baseline (Q and R from the sensor's noise), our tilt and gimbal (the stabilizer's default) estimators
+and a gated Mahony filter.
 The table gives the maximum and minimum of each method's pitch output and its RMSE against the true
 pitch, in degrees, as the paper's Table 1 does (the paper gives one RMSE per test; here every method
 has its own). With the plot extra (matplotlib), --out DIR also gets Figure 8-11-style PNGs: the true

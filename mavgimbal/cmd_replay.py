@@ -2,8 +2,8 @@
 
 Formats: a BROAD .mat trial, or a CSV with columns t_s, gyr_x_rad_s .. gyr_z_rad_s, acc_x_m_s2 ..
 acc_z_m_s2 and optionally the truth q_w, q_x, q_y, q_z. The score is BROAD's inclination RMSE over the
-movement samples. Our estimators (gyro, paper, kalman, tilt, gimbal, mahony = the stabilizer's
-default) always run; the third-party peers (ahrs-mahony, ahrs-madgwick, vqf, imufusion) need the bench
+movement samples. Our estimators (gyro, paper, kalman, tilt, gimbal = the stabilizer's default,
+mahony) always run; the third-party peers (ahrs-mahony, ahrs-madgwick, vqf, imufusion) need the bench
 extra and run by default when it is installed.
 """
 

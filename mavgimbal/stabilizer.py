@@ -63,6 +63,7 @@ from mavgimbal.types import (
 
 SAMPLE_PERIOD_S = 1.0 / 819.2
 _RETRACT_DONE_RAD = math.radians(1.0)
+_EXTRAPOLATE_S = 0.05  # the carrier's rates and heading are extrapolated over at most this age
 _GAP_S = 10.0 * SAMPLE_PERIOD_S  # a longer interval between samples is a gap in the data, not a period
 
 CONFIG: Section = {
@@ -175,6 +176,7 @@ class Stabilizer:
         self._carrier_jerk = (0.0, 0.0, 0.0)
         self._carrier_rate_dot_ok = False
         self._half_interval_s = 0.0
+        self._rates_recent = False  # the rates are recent enough for the lever-arm correction
         self._carrier_m: kinematics.Mat3 | None = None
         self._carrier_heading_msg = 0.0
         self._heading_rate = 0.0
@@ -280,16 +282,21 @@ class Stabilizer:
         age = now_s - carrier.t_s
         if age < 0.0:
             age = 0.0
-        elif age > 0.05:
-            age = 0.05  # extrapolate over at most a few message periods
+        elif age > _EXTRAPOLATE_S:
+            age = _EXTRAPOLATE_S  # extrapolate over at most a few message periods
         self.heading_rad = wrap_pi(carrier.heading_rad + self._heading_rate * age)
         if self._carrier_rates is None:
             return None
+        # the lever-arm correction needs the angular acceleration *now*: from a message older than the
+        # extrapolation horizon (or one and a half message intervals, for a slow stream) it would hold a
+        # past value, a constant error that the estimator's low-pass keeps, while the sway's own
+        # acceleration, left in, averages out
+        self._rates_recent = now_s - carrier.t_s <= max(_EXTRAPOLATE_S, 3.0 * self._half_interval_s)
         age = now_s - (self._rates_t if self._rates_t is not None else carrier.t_s)
         if age < 0.0:
             age = 0.0
-        elif age > 0.05:
-            age = 0.05
+        elif age > _EXTRAPOLATE_S:
+            age = _EXTRAPOLATE_S
         # second-order extrapolation to now: ω(now) = ω + ω̇·age + ½·jerk·age², where ω̇ at the message
         # time is the mid-interval difference moved forward by half an interval
         r, d, j = self._carrier_rates, self._carrier_mid_rate_dot, self._carrier_jerk
@@ -312,7 +319,7 @@ class Stabilizer:
         acc = sample.accel_m_s2
         jp0, jy0 = joints_rad if joints_rad is not None else self.joints_rad
         trig: tuple[float, ...] | None = None  # (pitch, yaw, cos/sin pitch, cos/sin yaw) of the joints
-        if carrier_rates is not None and self._lever is not None:
+        if carrier_rates is not None and self._lever is not None and self._rates_recent:
             # the IMU sits away from the carrier's rotation centre: remove α×r + ω×(ω×r) (carrier axes,
             # rotated into the pitch frame) so the accelerometer sees gravity, not the carrier's rotation
             rx, ry, rz = self._lever
@@ -328,6 +335,8 @@ class Stabilizer:
             hx, hy = cy_ * vx + sy_ * vy, -sy_ * vx + cy_ * vy
             acc = (acc[0] - (cp_ * hx - sp_ * vz), acc[1] - hy, acc[2] - (sp_ * hx + cp_ * vz))
         est = self.attitude
+        if trig is None and self._lever is not None:
+            est.motion_uncompensated()  # no recent carrier rates: the lever arm's acceleration stays in `acc`
         est.update(sample.gyro_rad_s, acc, dt)
         roll, pitch = est.roll_rad, est.pitch_rad
         wx, wy, wz = est.rate_rad_s

@@ -184,6 +184,25 @@ def test_gate_accepts_during_pure_rotation():
     assert r.accepted[moving].mean() > 0.95
 
 
+def test_an_uncompensated_accelerometer_ends_the_short_start_up_time_constant():
+    est = make_estimator("gimbal")
+    level, still = (0.0, 0.0, -GRAVITY_M_S2), (0.0, 0.0, 0.0)
+    for _ in range(int(2.0 / DT)):
+        est.update(still, level, DT)
+    tau_full = est.params["tau_acc_s"]
+    assert est.diagnostics()["tau_acc_s"] < 0.5 * tau_full  # the ramp has just begun
+    est.motion_uncompensated()  # the caller could not remove the lever arm's acceleration
+    est.update(still, level, DT)
+    assert est.diagnostics()["tau_acc_s"] == tau_full
+    for _ in range(100):  # it stays over, also once the accelerometer is compensated again
+        est.update(still, level, DT)
+    assert est.diagnostics()["tau_acc_s"] == tau_full
+    est.update(still, level, 1.0)  # a gap: a new start-up stage, whose ramp runs again
+    for _ in range(int(2.0 / DT)):
+        est.update(still, level, DT)
+    assert est.diagnostics()["tau_acc_s"] < 0.5 * tau_full
+
+
 def test_recovery_after_a_pulse(batches):
     # Table B #10 for the estimator made for the carrier's pulses, gimbal (tilt, tuned for hand-held
     # motion, averages such pulses and takes longer on some seeds)
@@ -348,7 +367,7 @@ def test_random_garbage_never_makes_nan(kind):
             + list(est.rate_rad_s)
         assert all(math.isfinite(v) for v in vals), (gyr, acc, dt)
 
-# ---------------------------------------------------------------- mahony (the stabilizer's default) and gyro
+# ---------------------------------------------------------------- mahony and gyro
 
 DT = 1.0 / 819.2
 D = math.radians

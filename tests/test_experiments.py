@@ -232,16 +232,16 @@ def test_experiments_help_is_plain_text():
     assert "``" not in r.stdout and ":mod:" not in r.stdout and ":data:" not in r.stdout
 
 
-def test_closed_loop_gimbal_estimator_holds_the_line_of_sight_through_acceleration_pulses():
-    # the gimbal estimator in the whole closed loop (experiment 3: the carrier's acceleration pulses,
-    # no rotation): far below gyro-only, and well inside a degree
+def test_closed_loop_default_estimator_holds_the_line_of_sight_through_acceleration_pulses():
+    # the stabilizer's default estimator in the whole closed loop (experiment 3: the carrier's
+    # acceleration pulses, no rotation): far below gyro-only, and well inside a degree
     import os
 
     from mavgimbal.config import default_config
+    from mavgimbal.estimation import DEFAULT
     from sitl.simulation import SimOptions, Simulation
 
-    DEFAULT = "gimbal"  # noqa: N806
-
+    assert default_config()["stabilizer"]["estimator"] == DEFAULT
     seed = int(os.environ.get("MAVGIMBAL_TEST_SEED", "3"))
     rms = {}
     for est in (DEFAULT, "gyro"):

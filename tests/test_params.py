@@ -159,14 +159,14 @@ def test_int32_accepted_in_both_encodings() -> None:
 
 def test_estimator_gain_rebuilds_the_running_estimator_from_its_state() -> None:
     svc, _, stab = service()
-    assert stab.p.estimator == "mahony"
+    assert stab.p.estimator == "gimbal"
     for _ in range(2000):
         stab.attitude.update((0.01, -0.02, 0.0), (0.5, 0.0, -9.7), 1 / 819.2)
     before = stab.attitude.state
-    svc.handle(psets("GMB_MAH_KP", 2.0), 1.0, "gcs")
-    assert stab.attitude.kp == 2.0 and stab.attitude.params["kp_per_s"] == 2.0
+    svc.handle(psets("GMB_GMBL_TAU", 2.0), 1.0, "gcs")
+    assert stab.attitude.params["tau_acc_s"] == 2.0
     after = stab.attitude.state
-    assert after.values["bx"] == before.values["bx"] and after.values["_t_s"] == before.values["_t_s"]
+    assert after.values["by"] == before.values["by"] != 0.0 and after.values["_t_run"] == before.values["_t_run"]
     # another estimator's parameter is stored for when it is selected; the running one is untouched
     est = stab.attitude
     svc.handle(psets("GMB_KF_R", 0.05), 1.0, "gcs")

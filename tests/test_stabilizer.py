@@ -76,6 +76,24 @@ def test_feedforward_is_eq_15_16_of_the_time_aligned_carrier_rates():
     assert (cmd.pitch_joint_rate_rad_s, cmd.yaw_joint_rate_rad_s) == pytest.approx(expected, rel=1e-6)
 
 
+def test_the_lever_arm_is_corrected_only_from_recent_carrier_rates():
+    st = Stabilizer()  # the default estimator, whose start-up ramp needs a compensated accelerometer
+    assert st.p.estimator == "gimbal"
+    t = 0.0
+    while t < 2.0:  # messages at 50 Hz, each as it arrives
+        st.update(sample(t), HOLD, carrier(round(t / 0.02) * 0.02, (0.0, 0.1, 0.0)), None)
+        t += DT
+    tau_full = st.attitude.params["tau_acc_s"]
+    assert st.attitude.diagnostics()["tau_acc_s"] < 0.5 * tau_full
+    # the last message ages: still fresh for the vehicle module (0.5 s), too old for the lever arm's
+    # angular acceleration, so the accelerometer goes to the estimator uncorrected, and it says so
+    last = carrier(t, (0.0, 0.1, 0.0))
+    while t < 2.1:
+        st.update(sample(t), HOLD, last, None)
+        t += DT
+    assert st.fresh and st.attitude.diagnostics()["tau_acc_s"] == tau_full
+
+
 def test_stale_autopilot_data_turns_feedforward_and_earth_yaw_off():
     st = open_loop()
     old = carrier(0.0, (0.3, -0.2, 0.4), heading=1.0)

@@ -8,10 +8,9 @@
            Q and R from the ADIS16350's noise
 ``tilt``   :mod:`.tilt`: gravity direction with three-axis bias, a gated inertial-frame accelerometer
            low-pass, rest detection, staged start-up
-``gimbal`` :mod:`.gimbal`: the tilt filter with the defaults of a
+``gimbal`` :mod:`.gimbal`: the stabilizer's default, the tilt filter with the defaults of a
            stabilized camera's IMU (a strict gate, bias learnt from the inclination correction)
-``mahony`` :mod:`.mahony`: the stabilizer's default, a Mahony filter on the gravity vector with a
-           gated accelerometer
+``mahony`` :mod:`.mahony`: a Mahony filter on the gravity vector with a gated accelerometer
 ========== =============================================================================================
 
 ``make_estimator(name, section)`` builds one from its config section (``estimator.<name>``; None: the
@@ -56,7 +55,7 @@ ESTIMATORS: dict[str, type[EstimatorBase]] = {
 }
 
 #: the stabilizer's default estimator (``stabilizer.estimator``)
-DEFAULT = "mahony"
+DEFAULT = "gimbal"
 
 #: third-party estimators ``replay`` runs next to ours, with the package each needs (the 'bench' extra)
 PEERS: dict[str, str] = {"ahrs-mahony": "ahrs", "ahrs-madgwick": "ahrs", "vqf": "vqf", "imufusion": "imufusion"}

@@ -53,6 +53,7 @@ class AttitudeEstimator(Protocol):
     def bias_rad_s(self) -> tuple[float, float, float]: ...
 
     def update(self, gyr_rad_s: Sequence[float], acc_m_s2: Sequence[float], dt_s: float) -> None: ...
+    def motion_uncompensated(self) -> None: ...
     def update_batch(self, gyr: np.ndarray, acc: np.ndarray, dt_s: float | np.ndarray) -> np.ndarray: ...
     def diagnostics(self) -> dict[str, Any]: ...
 
@@ -144,6 +145,12 @@ class EstimatorBase:
 
     def update(self, gyr_rad_s: Sequence[float], acc_m_s2: Sequence[float], dt_s: float) -> None:
         raise NotImplementedError
+
+    def motion_uncompensated(self) -> None:
+        """The next sample's accelerometer still carries motion the caller could not remove (the
+        stabilizer's lever-arm acceleration while the carrier's rates are unknown). An estimator that
+        at times trusts the accelerometer more than its noise alone allows (a staged start-up) stops
+        doing so; by default nothing changes."""
 
     @property
     def quaternion(self) -> tuple[float, float, float, float]:

@@ -212,7 +212,7 @@ def replay(rec: Recording, names: list[str], progress: Callable[[str], None] | N
 METHODS = ("gyro", "accel", "paper", "kalman", "tilt", "gimbal", "mahony")
 LABELS = {"gyro": "Gyro output", "accel": "Accelerometer output", "paper": "Compensate output",
           "kalman": "Kalman filtering output (Q, R: the sensor's noise)", "tilt": "Tilt (ours)",
-          "gimbal": "Gimbal (ours, for the closed loop)", "mahony": "Mahony (the stabilizer's default)"}
+          "gimbal": "Gimbal (ours, the stabilizer's default)", "mahony": "Mahony (gated)"}
 
 
 def accel_pitch(acc: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:

@@ -26,10 +26,16 @@ Each changed default and why:
   a few tenths of a second, at the price of more accelerometer noise only while the ramp lasts. The
   gate narrows with the time constant meanwhile (:mod:`.tilt`), so a carrier's acceleration leaks no
   more than with the full constant;
-* ``rest_min_s`` 3 s: a rest needs 3 s, so the camera's settling motion is not taken for gyro bias;
-* ``bias_rest_tau_s`` 30 s, ``bias_gain_per_s`` 0.2: in the closed loop the camera moves whenever the
-  estimate changes, so at "rest" the gyro also sees that motion; the bias is learnt mostly from the
-  inclination correction (well observed while the camera is held level), slowly at rest.
+* ``rest_detection`` off: the loop holds the camera still whatever the estimate's error, so the
+  camera "rests" while the carrier sways, and what its gyro reads then is the bias *minus the
+  camera's motion that the loop makes to follow the estimate's drift*, i.e. the bias estimate
+  already held (no new information), and the re-levelling at a first rest would restart the start-up
+  stage in mid-flight. Measured in the closed loop (seeds 1-10, 60 s): experiment 3 0.216 -> 0.201°
+  mean LOS pitch RMS (max 0.287 -> 0.228°), experiment 4 unchanged (0.205°), the 5° / 1 Hz sway
+  0.138° mean;
+* ``bias_gain_per_s`` 0.2: so the bias is learnt from the inclination correction alone (well
+  observed while the camera is held level): with ``tau_acc_s`` 1.5 s the angle/bias loop is close to
+  critically damped (damping 1 / (2·sqrt(kb·tau)) = 0.9).
 """
 
 from __future__ import annotations
@@ -48,8 +54,7 @@ GIMBAL_DEFAULTS = {
     "tau_acc_start_s": 0.3,
     "tau_acc_ramp_s": 30.0,
     "startup_s": 1.0,
-    "rest_min_s": 3.0,
-    "bias_rest_tau_s": 30.0,
+    "rest_detection": False,
     "bias_gain_per_s": 0.2,
 }
 

@@ -1,4 +1,4 @@
-"""The stabilizer's default: a Mahony filter on the gravity vector with a gated accelerometer."""
+"""A Mahony filter on the gravity vector with a gated accelerometer."""
 
 from __future__ import annotations
 

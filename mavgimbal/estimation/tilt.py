@@ -48,6 +48,8 @@ CONFIG: Section = {
     "bias_averaging_min_dps": Key(250.0, "while the gate stands aside ('averaging'), motion bias learning "
                                   "only above this rotation rate (deg/s)", min=0.0, max=1e5),
     "bias_clip_dps": Key(5.0, "largest bias estimate per axis (deg/s)", min=0.0, max=1000.0),
+    "rest_detection": Key(True, "detect rest (both low-passes quiet) and learn the gyro bias there; off where "
+                          "the sensor is held still by a loop closed on this estimate (a stabilized camera)"),
     "rest_gyro_dps": Key(1.5, "rest detection: largest deviation of the short from the long gyro "
                          "low-pass (deg/s)", min=0.0, max=1000.0),
     "rest_acc_m_s2": Key(0.3, "rest detection: largest deviation of the short from the long "
@@ -113,7 +115,7 @@ class TiltEstimator(EstimatorBase):
         "_tau_acc", "_tau_start", "_tau_ramp",
         "_tau_fast", "_gate_rad", "_mag_gate", "_hold", "_persist", "_rate_ref2", "_duty_max",
         "_tau_duty", "_timeout", "_w_rej", "_startup", "_kb", "_spin2", "_avg_rate2", "_bclip", "_rest_g2",
-        "_rest_a2", "_rest_min", "_tau_rest", "_tau_brest", "_gsat", "_asat", "_dt_max",
+        "_rest_a2", "_rest_min", "_rest_on", "_tau_rest", "_tau_brest", "_gsat", "_asat", "_dt_max",
         # derived from the sample period, recomputed when it changes
         "_coef_dt", "_bw_coef", "_bw_tau", "_k_fast", "_k_rest", "_k_brest", "_k_duty"})
 
@@ -141,6 +143,7 @@ class TiltEstimator(EstimatorBase):
         self._rest_g2 = (p["rest_gyro_dps"] * DEG) ** 2
         self._rest_a2 = p["rest_acc_m_s2"] ** 2
         self._rest_min = p["rest_min_s"]
+        self._rest_on = p["rest_detection"]
         self._tau_rest = p["rest_tau_s"]
         self._tau_brest = p["bias_rest_tau_s"]
         self._gsat = p["gyro_range_dps"] * DEG * 0.999
@@ -164,6 +167,7 @@ class TiltEstimator(EstimatorBase):
         self.rate_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._t_run = 0.0  # time since the (last) start of the start-up stage
         self._relevel = False  # the start-up stage was restarted at the first rest: it lasts while rest does
+        self._ramp_over = False  # the short start-up time constant was given up (motion_uncompensated)
         self._t_ok = 0.0  # how long both gate tests have passed
         self._t_rej = 0.0  # how long the accelerometer has been rejected
         self._t_bad = 0.0  # how long the gate tests have failed
@@ -221,6 +225,7 @@ class TiltEstimator(EstimatorBase):
             "gate_duty": self._duty,
             "bias_rad_s": self.bias_rad_s,
             "startup": self._t_run < self._startup,
+            "tau_acc_s": self._bw_tau,  # the gravity low-pass's time constant now (staged start-up)
             "samples": self.samples,
             "invalid_samples": self.invalid_samples,
             "rejected_samples": self.rejected_samples,
@@ -249,7 +254,7 @@ class TiltEstimator(EstimatorBase):
         """
         tau = self._tau_acc
         t = t_run - self._startup
-        if self._tau_start < tau and t < self._tau_ramp:
+        if self._tau_start < tau and t < self._tau_ramp and not self._ramp_over:
             if t <= 0.0:
                 return self._tau_start
             return self._tau_start + (tau - self._tau_start) * (t / self._tau_ramp)
@@ -282,6 +287,19 @@ class TiltEstimator(EstimatorBase):
         self._initialized = True
         self._t_run = 0.0
         return True
+
+    def motion_uncompensated(self) -> None:
+        """The next sample's accelerometer still carries motion its caller could not remove.
+
+        The staged start-up's short time constant assumes an accelerometer that measures gravity and
+        noise, as the stabilizer's does while it removes the lever arm's acceleration α×r + ω×(ω×r)
+        with the carrier's rates. Without those rates that acceleration stays in the measurement, at the
+        carrier's sway frequency, and only the full constant ``tau_acc_s`` attenuates it (a second-order
+        low-pass: by (f_c / f)²): the ramp ends here, and the gate is no longer narrowed. A later
+        start-up stage (a gap, gyro saturation, a gate timeout) may run its ramp again.
+        """
+        if self._t_run >= self._startup:
+            self._ramp_over = True
 
     def update(self, gyr_rad_s: Sequence[float], acc_m_s2: Sequence[float], dt_s: float) -> None:
         """One sample: strapdown step, rest detection, gate, gravity filter, inclination and bias."""
@@ -396,6 +414,8 @@ class TiltEstimator(EstimatorBase):
 
     def _detect_rest(self, dt: float) -> bool:
         """Rest: short and long gyro and accelerometer low-passes agree for ``rest_min_s``."""
+        if not self._rest_on:
+            return False
         fx, fy, fz = self._gf
         mx, my, mz = self._gm
         ux, uy, uz = self._af
@@ -443,6 +463,7 @@ class TiltEstimator(EstimatorBase):
         if not startup:
             self._relevel = False
         if startup:
+            self._ramp_over = False  # a new start-up stage: its ramp may run again
             accepted, reason = True, "startup"
             k = dt / t_run  # running mean: the staged start-up gain
             self._t_ok = self._hold
@@ -450,7 +471,7 @@ class TiltEstimator(EstimatorBase):
             accepted, reason = True, "rest"
         else:
             gate = self._gate_rad
-            if t_run - self._startup < self._tau_ramp and self._tau_start < self._tau_acc:
+            if t_run - self._startup < self._tau_ramp and self._tau_start < self._tau_acc and not self._ramp_over:
                 tau = self._tau_of(t_run)
                 # while the low-pass is short, a deviation the gate lets through moves the estimate
                 # faster: a gate narrowed in proportion (down to a half) keeps what leaks the same
