@@ -39,6 +39,8 @@ from operator import xor
 from typing import Any
 
 from mavgimbal.link import MemoryTransport
+from mavgimbal.motors.odrive import checksum
+from sitl.pty_line import PtyDeviceEnd
 
 TWO_PI = 2.0 * math.pi
 
@@ -119,39 +121,34 @@ class TwinAxis:
     # JointDriver
     def joint_rate(self, rate_rad_s: float, angle_rad: float, inertia_kg_m2: float, other_accel_rad_s2: float,
                    dt_s: float) -> float:
-        new = self._joint_rate(rate_rad_s, angle_rad, inertia_kg_m2, other_accel_rad_s2, dt_s)
-        # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`)
-        c = self.c
-        d = c.encoder_direction
-        self.pos_estimate = round((c.encoder_offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * c.cpr) / c.cpr
-        self.vel_estimate = d * new / TWO_PI
-        return new
-
-    def _joint_rate(self, rate_rad_s: float, angle_rad: float, inertia_kg_m2: float, other_accel_rad_s2: float,
-                    dt_s: float) -> float:
         c = self.c
         d = c.encoder_direction
         if self.current_state != CLOSED_LOOP:
             self.torque_nm = 0.0
-            return rate_rad_s + dt_s * other_accel_rad_s2
-        t_max = c.current_lim * c.torque_constant
-        if self.control_mode == 1:  # torque control
+            new = rate_rad_s + dt_s * other_accel_rad_s2
+        elif self.control_mode == 1:  # torque control
+            t_max = c.current_lim * c.torque_constant
             self.torque_nm = max(-t_max, min(t_max, self.input_torque))
-            return rate_rad_s + dt_s * (d * self.torque_nm / inertia_kg_m2 + other_accel_rad_s2)
-        lim = c.vel_limit
-        target = d * TWO_PI * (lim if self.input_vel > lim else -lim if self.input_vel < -lim else self.input_vel)
-        kp = c.vel_gain / TWO_PI  # Nm per rad/s
-        k = kp / inertia_kg_m2
-        integ = self.integrator_nm
-        new = (rate_rad_s + dt_s * (k * target + integ / inertia_kg_m2 + other_accel_rad_s2)) / (1.0 + dt_s * k)
-        torque = kp * (target - new) + integ
-        if torque > t_max or torque < -t_max:
-            torque = math.copysign(t_max, torque)
-            new = rate_rad_s + dt_s * (torque / inertia_kg_m2 + other_accel_rad_s2)
-            self.integrator_nm = integ * 0.99  # 0.5.x: the integrator decays while the torque saturates
+            new = rate_rad_s + dt_s * (d * self.torque_nm / inertia_kg_m2 + other_accel_rad_s2)
         else:
-            self.integrator_nm = integ + c.vel_integrator_gain / TWO_PI * (target - new) * dt_s
-        self.torque_nm = torque
+            t_max = c.current_lim * c.torque_constant
+            lim = c.vel_limit
+            target = d * TWO_PI * (lim if self.input_vel > lim else -lim if self.input_vel < -lim else self.input_vel)
+            kp = c.vel_gain / TWO_PI  # Nm per rad/s
+            k = kp / inertia_kg_m2
+            integ = self.integrator_nm
+            new = (rate_rad_s + dt_s * (k * target + integ / inertia_kg_m2 + other_accel_rad_s2)) / (1.0 + dt_s * k)
+            torque = kp * (target - new) + integ
+            if torque > t_max or torque < -t_max:
+                torque = math.copysign(t_max, torque)
+                new = rate_rad_s + dt_s * (torque / inertia_kg_m2 + other_accel_rad_s2)
+                self.integrator_nm = integ * 0.99  # 0.5.x: the integrator decays while the torque saturates
+            else:
+                self.integrator_nm = integ + c.vel_integrator_gain / TWO_PI * (target - new) * dt_s
+            self.torque_nm = torque
+        # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`)
+        self.pos_estimate = round((c.encoder_offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * c.cpr) / c.cpr
+        self.vel_estimate = d * new / TWO_PI
         return new
 
 
@@ -249,13 +246,17 @@ class SimulatedOdrive:
                             pass
                         self._out.clear()
         for a in self.axes:
-            if a.enable_watchdog:  # (checked here first: this runs every simulation step)
+            # (the expiry tested here first: this runs every simulation step)
+            if a.enable_watchdog and now_s - a.last_feed_s > a.watchdog_timeout:
                 a.check_watchdog(now_s)
 
     def _parse(self, data: bytes) -> None:
         # any of \r \n ! ends a line; an over-long line is dropped up to its end
         pieces = data.replace(b"\r", b"\n").replace(b"!", b"\n").split(b"\n")
         rx = self._rx
+        cached = self._cache.get
+        garble = self.garble_share
+        counters = self.counters
         for piece in pieces[:-1]:
             if rx:
                 rx += piece
@@ -264,12 +265,12 @@ class SimulatedOdrive:
             else:
                 line = piece
             if self._reading and len(line) < MAX_LINE_LENGTH:
-                if self.garble_share and self._rng.random() < self.garble_share:
+                if garble and self._rng.random() < garble:
                     line = self._garble(line)
                 if line:
-                    action = self._cache.get(line)
+                    action = cached(line)
                     if action is not None:  # a request seen before (f, u, r lines repeat every batch)
-                        self.counters["lines"] += 1
+                        counters["lines"] += 1
                         action()
                     elif line[:2] == b"v " and self._fast_velocity(line):
                         pass
@@ -302,7 +303,7 @@ class SimulatedOdrive:
             return False
         value_text = line[4:star]
         tail = line[star + 1:]
-        if not tail.isdigit() or int(tail) != self._v_prefix_ck[n] ^ reduce(xor, value_text, 0):
+        if not tail.isdigit() or int(tail) != self._v_prefix_ck[n] ^ checksum(value_text):
             return False
         try:
             value = float(value_text)  # fails on a second number (feed-forward) or a ';' comment
@@ -319,7 +320,7 @@ class SimulatedOdrive:
         self._respond_bytes(text.encode("ascii"), with_checksum)
 
     def _respond_bytes(self, body: bytes, with_checksum: bool) -> None:
-        out = body + (b"*%d\r\n" % reduce(xor, body, 0) if with_checksum else b"\r\n")
+        out = body + (b"*%d\r\n" % checksum(body) if with_checksum else b"\r\n")
         if self.garble_share and self._rng.random() < self.garble_share:
             out = self._garble(out[:-2]) + b"\r\n"
         self.counters["replies"] += 1
@@ -527,3 +528,11 @@ def odrive_on_pipe(seed: int = 0, clock: Any = None, **kwargs: Any) -> tuple[Sim
     if isinstance(host_end, _UsbHostEnd):
         host_end.board = board
     return board, host_end
+
+
+def odrive_on_pty(seed: int = 0, clock: Any = None, **kwargs: Any) -> tuple[SimulatedOdrive, PtyDeviceEnd]:
+    """A simulated ODrive on the device side of a pseudo-terminal (`sitl.pty_line`): the host opens
+    ``end.path`` as its serial device, as it opens ``/dev/ttyACM0`` on hardware. The board answers what
+    has arrived whenever `service` is called (the real-time simulation: every loop cycle, on `clock`)."""
+    end = PtyDeviceEnd()
+    return SimulatedOdrive(end, seed=seed, clock=clock, **kwargs), end  # type: ignore[arg-type]
