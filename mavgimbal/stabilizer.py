@@ -13,7 +13,10 @@ One `update` per IMU sample (819.2 Hz):
    between the last two messages. The vehicle module publishes no attitude once its data is stale
    (`link.carrier_timeout_s`, 0.5 s, protocol §14 H 55); then feedforward is off,
    earth-frame yaw unavailable (the camera's earth yaw is then dead-reckoned from the gyro so a locked
-   yaw keeps its line of sight), and stabilization goes on from the IMU alone.
+   yaw keeps its line of sight), and stabilization goes on from the IMU alone. The lever arm's
+   acceleration (the IMU off the carrier's rotation centre, `imu_lever_arm_m`) is removed from the
+   accelerometer only while the last message is within the extrapolation horizon; otherwise the
+   estimator is told that its accelerometer carries it (`motion_uncompensated`).
 3. **Joint angles** θh, θp from the motor backend where it knows them (encoders, servo positions),
    otherwise estimated: θp from the camera's pitch and the carrier's attitude, θh by integrating the
    commanded heading-joint rate.

@@ -186,6 +186,7 @@ def test_gate_accepts_during_pure_rotation():
 
 def test_an_uncompensated_accelerometer_ends_the_short_start_up_time_constant():
     est = make_estimator("gimbal")
+    assert est.diagnostics()["tau_acc_s"] < est.params["tau_acc_s"]  # also before the first sample
     level, still = (0.0, 0.0, -GRAVITY_M_S2), (0.0, 0.0, 0.0)
     for _ in range(int(2.0 / DT)):
         est.update(still, level, DT)

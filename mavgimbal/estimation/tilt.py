@@ -150,6 +150,7 @@ class TiltEstimator(EstimatorBase):
         self._asat = p["acc_range_m_s2"] * 0.999
         self._dt_max = p["dt_max_s"]
         self._coef_dt = -1.0
+        self._bw_tau = self._tau_start  # until the first sample sets the coefficients
         self.reset()
 
     def reset(self) -> None:
