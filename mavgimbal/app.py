@@ -301,7 +301,8 @@ class GimbalApp:
 
     def _on_fault(self, fault: ImuFault, now_s: float) -> None:
         silent_s = fault.t_s - self._last_sample_s
-        if fault.kind is ImuFaultKind.NO_NEW_DATA and silent_s <= NO_DATA_FAILURE_S:
+        if (fault.kind is ImuFaultKind.NO_NEW_DATA and silent_s <= NO_DATA_FAILURE_S
+                or fault.kind is ImuFaultKind.BUSY):  # (busy by the host's own command: held, not failed)
             self.imu_retries += 1
         else:
             self.imu_faults[fault.kind.value] += 1

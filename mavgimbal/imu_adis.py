@@ -142,6 +142,12 @@ CMD_DAC_LATCH = 0x04
 CMD_FLASH_UPDATE = 0x08
 CMD_PRECISION_AUTONULL = 0x10
 CMD_SOFTWARE_RESET = 0x80
+# after the nominal busy time, how long the driver waits for the part to answer again
+FLASH_ANSWER_TIMEOUT_S = 3.0
+# the commands after which the part writes its flash and stops answering (data sheet, COMMAND
+# register), with their nominal busy time from the command
+_COMMAND_BUSY_S = {CMD_AUTONULL: FLASH_UPDATE_S, CMD_FACTORY_RESTORE: FLASH_UPDATE_S,
+                   CMD_FLASH_UPDATE: FLASH_UPDATE_S, CMD_PRECISION_AUTONULL: PRECISION_AUTONULL_S + FLASH_UPDATE_S}
 
 MSC_SELF_TEST = 1 << 10
 MSC_NEG_STIMULUS = 1 << 9
@@ -420,6 +426,7 @@ class Adis16350:
         self._set_scales()
         self._sample_frames = [read_command(register(n).addr) for n in _SAMPLE_SET] + [0x0000]
         self._last_fresh_s = clock.now_s()
+        self._busy_until_s = -math.inf  # a command the host issued keeps the part busy until then
         self._period_s = smpl_prd_period_s(0x01)
         self._prev_motion: tuple[int, ...] = (-1,) * 6
         self._same_count = [0] * 6
@@ -479,6 +486,12 @@ class Adis16350:
 
     def command(self, code: int) -> None:
         self.write_byte(REGISTERS["COMMAND"].addr, code)
+        busy_s = _COMMAND_BUSY_S.get(code)
+        if busy_s is not None:
+            # the part stops answering while it writes its flash (data sheet: ~100 ms per update; the
+            # precision autonull averages 30 s first, then stores): reads meanwhile are BUSY, not a fault,
+            # for as long as the driver's own wait for the part allows (`_flash_wait_check`)
+            self._busy_until_s = self.clock.now_s() + busy_s + FLASH_ANSWER_TIMEOUT_S
 
     # ------------------------------------------------------------ probe and configuration
 
@@ -624,7 +637,7 @@ class Adis16350:
         self.write_byte(REGISTERS["MSC_CTRL"].addr + 1, (MSC_POS_STIMULUS if positive else 0) >> 8
                         | (MSC_NEG_STIMULUS if negative else 0) >> 8)
 
-    def _flash_wait_check(self, what: str, duration_s: float, timeout_s: float = 3.0) -> None:
+    def _flash_wait_check(self, what: str, duration_s: float, timeout_s: float = FLASH_ANSWER_TIMEOUT_S) -> None:
         """Wait `duration_s`, then until the part answers with its configuration again, then check STATUS.
 
         The data sheet gives ~100 ms for a flash update but no duration for autonull (third-party code
@@ -715,6 +728,9 @@ class Adis16350:
             return ImuFault(now, ImuFaultKind.NOT_RESPONDING, f"SPI transfer failed: {e}")
         # w[0] is the answer to whatever came before: discarded. w[1..9] = _SAMPLE_SET.
         supply, gx, gy, gz, ax, ay, az, temp, echo = w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9]
+        if now < self._busy_until_s and (echo != self.smpl_prd
+                                         or not (supply & ND_BIT or gx & gy & gz & ax & ay & az & ND_BIT)):
+            return ImuFault(now, ImuFaultKind.BUSY, "executing a command (autonull or flash update)")
         if echo != self.smpl_prd:
             if all(x == 0 for x in w[1:]) or all(x == 0xFFFF for x in w[1:]):
                 return ImuFault(now, ImuFaultKind.NOT_RESPONDING,
@@ -813,6 +829,7 @@ class Adis16350:
 # the driver turns prolonged staleness into NOT_RESPONDING.
 _KIND_FLAGS = {
     ImuFaultKind.NO_NEW_DATA: GimbalDeviceError.NONE,
+    ImuFaultKind.BUSY: GimbalDeviceError.NONE,
     ImuFaultKind.ALARM: GimbalDeviceError.SOFTWARE_ERROR,
     ImuFaultKind.STUCK: GimbalDeviceError.ENCODER_ERROR,
     ImuFaultKind.FRAME_ERROR: GimbalDeviceError.COMMS_ERROR,

@@ -61,6 +61,8 @@ class ImuFaultKind(enum.Enum):
     SELF_TEST = "self_test"  # self-test failed
     OVER_RANGE = "over_range"  # an axis saturated
     NOT_RESPONDING = "not_responding"  # nothing sensible comes back at all
+    # executing a command the host issued (an autonull, a flash update): no data by design, not a fault
+    BUSY = "busy"
 
 
 @dataclass(frozen=True, slots=True)

@@ -54,3 +54,19 @@ def test_injected_faults_become_failure_flags_and_the_loop_recovers() -> None:
     # and fresh samples flow again: the next cycle's read is a sample
     sim.clock.advance_to(sim.clock.now_s() + SAMPLE_PERIOD_S)  # type: ignore[union-attr]
     assert isinstance(sim.app.imu.read_sample(), ImuSample)
+
+
+def test_a_flash_write_the_host_commanded_holds_the_loop_without_a_failure() -> None:
+    from mavgimbal.imu_adis import CMD_FLASH_UPDATE, FLASH_UPDATE_S
+
+    sim = Simulation(SimOptions(scenario="still", duration_s=10.0, seed=2))
+    state = {"t0": sim.clock.now_s(), "t": 0.0}
+    assert set(run_steps(sim, 400, state)) == {E.NONE}
+    retries = sim.app.imu_retries
+    sim.app.imu.command(CMD_FLASH_UPDATE)  # the part answers nothing for ~100 ms (data sheet)
+    flags = run_steps(sim, int(3 * FLASH_UPDATE_S / SAMPLE_PERIOD_S), state)
+    assert set(flags) == {E.NONE} and not sim.app.imu_faults
+    # the part really was silent that long (at least 80 % of the flash time: the loop held, then went on)
+    assert sim.app.imu_retries - retries >= 0.8 * FLASH_UPDATE_S / SAMPLE_PERIOD_S
+    sim.clock.advance_to(sim.clock.now_s() + SAMPLE_PERIOD_S)  # type: ignore[union-attr]
+    assert isinstance(sim.app.imu.read_sample(), ImuSample)

@@ -245,4 +245,5 @@ def test_every_fault_kind_has_a_flag_mapping() -> None:
     for kind in ImuFaultKind:
         flags = fault_failure_flags(ImuFault(0.0, kind))
         assert isinstance(flags, GimbalDeviceError)
-        assert (flags == E.NONE) == (kind is ImuFaultKind.NO_NEW_DATA)
+        # no data between samples, or while the part does what the host told it to, is not a failure
+        assert (flags == E.NONE) == (kind in (ImuFaultKind.NO_NEW_DATA, ImuFaultKind.BUSY))
