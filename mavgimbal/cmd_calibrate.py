@@ -51,23 +51,17 @@ def _bar(what: str, fraction: float) -> None:
 
 
 def write_config_changes(path: str | Path, changes: dict[str, Any]) -> None:
-    """Set dotted keys in the config file (atomic write); the result must load."""
-    import yaml
+    """Set dotted keys in the config file (atomic write, only if the result loads: ConfigError)."""
 
-    from mavgimbal.params import write_atomic
+    def put(data: dict[str, Any]) -> None:
+        for dotted, value in changes.items():
+            node = data
+            *parents, key = dotted.split(".")
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[key] = value
 
-    p = Path(path)
-    data = yaml.safe_load(p.read_text(encoding="utf-8")) if p.exists() else None
-    data = data if isinstance(data, dict) else {}
-    for dotted, value in changes.items():
-        node = data
-        *parents, key = dotted.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[key] = value
-    text = yaml.safe_dump(data, default_flow_style=False, sort_keys=False)
-    config.validate(config.SCHEMA, yaml.safe_load(text), validators=config.VALIDATORS)  # ConfigError
-    write_atomic(p, text)
+    config.update_file(path, put)
 
 
 def run(args: argparse.Namespace) -> int:

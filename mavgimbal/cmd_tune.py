@@ -62,8 +62,6 @@ def write_gains(path: str | Path, cfg: dict[str, Any], gains: dict[str, float]) 
     """Put the gains in the config file's `stabilizer` section (and in the stored MAVLink parameters,
     which are read over it, if there are any); atomic writes; the written file must load. Returns the
     files written."""
-    import yaml
-
     from mavgimbal.params import dump_stored, read_stored, write_atomic
     from mavgimbal.stabilizer import GAIN_KEYS
 
@@ -73,10 +71,8 @@ def write_gains(path: str | Path, cfg: dict[str, Any], gains: dict[str, float]) 
         return {**old, **gains}
 
     p = Path(path)
-    data = yaml.safe_load(p.read_text(encoding="utf-8")) if p.exists() else None
-    data = data if isinstance(data, dict) else {}
-    data["stabilizer"] = merged(data.get("stabilizer"))
-    write_atomic(p, yaml.safe_dump(data, default_flow_style=False, sort_keys=False))
+    # the config file only if it loads with the new gains (ConfigError: nothing written)
+    config.update_file(p, lambda data: data.update(stabilizer=merged(data.get("stabilizer"))))
     written = [str(p)]
     stored = cfg.get("params", {}).get("file")
     if stored and Path(stored).exists():

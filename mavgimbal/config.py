@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +84,12 @@ def load(path: str | Path | None) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError([f"{p}: not valid YAML{where}: {problem}"]) from None
+    return assemble(data, p)
+
+
+def assemble(data: Any, path: str | Path) -> dict[str, Any]:
+    """The raw YAML document of the config file at `path`, validated as `load` validates that file (moved
+    keys, the shared gains of earlier files, the stored parameters, the backend's gains). ConfigError."""
     moved = moved_keys(data)
     if moved:
         raise ConfigError(moved)
@@ -90,4 +97,17 @@ def load(path: str | Path | None) -> dict[str, Any]:
     # gains the motor backend is stable with stand in for any the file leaves out
     # gains are per axis; the shared keys of earlier files (stabilizer.rate_p_gain) set both axes
     data = stabilizer.split_shared_gains(data)
-    return validate(SCHEMA, motors.with_backend_gains(params.merge_stored(data, p)), validators=VALIDATORS)
+    return validate(SCHEMA, motors.with_backend_gains(params.merge_stored(data, path)), validators=VALIDATORS)
+
+
+def update_file(path: str | Path, change: Callable[[dict[str, Any]], None]) -> None:
+    """Let `change` edit the config file's YAML document (a missing or empty file: an empty one), then
+    write it atomically, but only if the result loads (`assemble`): otherwise ConfigError, and the file
+    stays as it was."""
+    p = Path(path)
+    data = yaml.safe_load(p.read_text(encoding="utf-8")) if p.exists() else None
+    data = data if isinstance(data, dict) else {}
+    change(data)
+    text = yaml.safe_dump(data, default_flow_style=False, sort_keys=False)
+    assemble(yaml.safe_load(text), p)
+    params.write_atomic(p, text)

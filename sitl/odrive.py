@@ -487,23 +487,24 @@ class SimulatedOdrive:
         respond, text = self._respond_bytes, self._value_text
         return lambda: respond(text(getter()), use_ck)
 
-    def _read(self, parts: list[str], use_ck: bool) -> None:
+    def _property(self, parts: list[str], use_ck: bool) -> Any:
+        """The (getter, setter) of the property an `r` / `w` line names, or None after the error reply."""
         if len(parts) < 2:
             self._respond("invalid command format", use_ck)
-            return
+            return None
         entry = self._props.get(parts[1])
         if entry is None:
             self._respond("invalid property", use_ck)
-            return
-        self._respond_bytes(self._value_text(entry[0]()), use_ck)
+        return entry
+
+    def _read(self, parts: list[str], use_ck: bool) -> None:
+        entry = self._property(parts, use_ck)
+        if entry is not None:
+            self._respond_bytes(self._value_text(entry[0]()), use_ck)
 
     def _write(self, parts: list[str], use_ck: bool) -> None:
-        if len(parts) < 2:
-            self._respond("invalid command format", use_ck)
-            return
-        entry = self._props.get(parts[1])
+        entry = self._property(parts, use_ck)
         if entry is None:
-            self._respond("invalid property", use_ck)
             return
         setter = entry[1]
         if setter is None or len(parts) < 3 or not setter(parts[2]):

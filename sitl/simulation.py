@@ -159,11 +159,7 @@ class _Stats(_RmsMax):
         self.m2 = 0.0
 
     def add(self, x: float) -> None:
-        self.n += 1
-        self.sum_sq += x * x
-        ax = abs(x)
-        if ax > self.max_abs:
-            self.max_abs = ax
+        _RmsMax.add(self, x)
         delta = x - self.mean
         self.mean += delta / self.n
         self.m2 += delta * (x - self.mean)

@@ -278,6 +278,12 @@ def test_config_changes_are_written_atomically_and_check(tmp_path: Path) -> None
     assert "imu.accel_scale[1]" in str(err.value)
     assert yaml.safe_load(f.read_text())["motors"]["servo"]["pitch"]["channel"] == 9  # unchanged
     assert "imu" not in yaml.safe_load(f.read_text())
+    # a file that `load` accepts takes the changes, as `load` reads it (here the shared gain key of an
+    # earlier version, which the schema alone does not know)
+    f.write_text("stabilizer:\n  rate_p_gain: 0.5\n")
+    write_config_changes(f, {"imu.accel_scale": [1.0, 1.01, 1.0]})
+    assert config.load(f)["imu"]["accel_scale"] == [1.0, 1.01, 1.0]
+    assert config.load(f)["stabilizer"]["yaw_rate_p_gain"] == 0.5
 
 
 @pytest.mark.slow

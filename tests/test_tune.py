@@ -152,6 +152,12 @@ def test_gains_are_per_axis_and_the_shared_keys_of_older_files_set_both(tmp_path
     written = yaml.safe_load(f.read_text())["stabilizer"]
     assert written == {"max_rate_dps": 100.0, **tuning.gains_config(gains)}
     assert tuning.gains_from_config(config.load(f)["stabilizer"]) == gains
+    # gains the schema refuses are not written: the file stays as it was
+    before = f.read_text()
+    wild = {"pitch": tuning.Gains(8.0, 0.7, 5000.0), "yaw": tuning.Gains(6.0, 0.9, 120.0)}
+    with pytest.raises(config.ConfigError, match="pitch_rate_i_gain_per_s"):
+        write_gains(f, config.load(f), tuning.gains_config(wild))
+    assert f.read_text() == before
 
 
 def test_each_axis_is_designed_on_its_own_plant() -> None:
