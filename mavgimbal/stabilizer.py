@@ -16,7 +16,11 @@ One `update` per IMU sample (819.2 Hz):
    yaw keeps its line of sight), and stabilization goes on from the IMU alone. The lever arm's
    acceleration (the IMU off the carrier's rotation centre, `imu_lever_arm_m`) is removed from the
    accelerometer only while the last message is within the extrapolation horizon; otherwise the
-   estimator is told that its accelerometer carries it (`motion_uncompensated`).
+   estimator is told that its accelerometer carries it (`motion_uncompensated`). Under the same
+   condition, and while the joint angles are measured (encoders), the autopilot's vertical carried
+   through the joints replaces `vehicle_tilt_weight` of the accelerometer's reading: the two verticals
+   have independent errors (the IMU's accelerometer noise and turn-on bias, the autopilot's
+   attitude error), so their blend is closer to the truth than either.
 3. **Joint angles** θh, θp from the motor backend where it knows them (encoders, servo positions),
    otherwise estimated: θp from the camera's pitch and the carrier's attitude, θh by integrating the
    commanded heading-joint rate.
@@ -60,6 +64,7 @@ from mavgimbal.rotations import mul_vec, quat_to_matrix, rot_x, rot_y, wrap_pi
 from mavgimbal.schema import ConfigError, Key, Section
 from mavgimbal.setpoints import SetpointShaper, ShaperParams
 from mavgimbal.types import (
+    GRAVITY_M_S2,
     CarrierState,
     GimbalDeviceError,
     GimbalSetpoint,
@@ -71,6 +76,11 @@ from mavgimbal.types import (
 SAMPLE_PERIOD_S = 1.0 / 819.2
 _RETRACT_DONE_RAD = math.radians(1.0)
 _EXTRAPOLATE_S = 0.05  # the carrier's rates and heading are extrapolated over at most this age
+# The autopilot's vertical is blended in only while the accelerometer, low-passed over 40 ms (its noise
+# then 4.6 mg rms: ADIS16350 1.85 mg/sqrt(Hz)), is within 0.05 g of it, the deviation the default
+# estimator's gate rejects (3°)
+_BLEND_TAU_S = 0.04
+_BLEND_AGREE_M_S2 = 0.05 * GRAVITY_M_S2
 _GAP_S = 10.0 * SAMPLE_PERIOD_S  # a longer interval between samples is a gap in the data, not a period
 
 # The control gains, one set per axis (the axes carry different inertia; `mavgimbal tune` sets each on
@@ -128,6 +138,9 @@ CONFIG: Section = {
     "imu_lever_arm_m": Key([0.04, 0.0, 0.07], "IMU position from the carrier's rotation centre, carrier FRD "
                            "axes (m): its acceleration is removed from the accelerometer while the autopilot's "
                            "rates are fresh", list, item_kind=float, length=3),
+    "vehicle_tilt_weight": Key(0.5, "share of the vertical the estimator takes from the autopilot's attitude "
+                               "carried through the joint encoders instead of from the IMU's accelerometer, "
+                               "while both are fresh (0: the accelerometer alone)", float, min=0.0, max=0.95),
     **setpoints.CONFIG,
 }
 
@@ -169,6 +182,7 @@ class StabilizerParams:
     feedforward: bool = True
     estimator: str = estimation.DEFAULT
     imu_lever_arm_m: tuple[float, float, float] | list[float] = (0.04, 0.0, 0.07)
+    vehicle_tilt_weight: float = 0.5
     # the setpoint shaper's keys, defaults from its schema
     pitch_min_deg: float = setpoints.CONFIG["pitch_min_deg"].default
     pitch_max_deg: float = setpoints.CONFIG["pitch_max_deg"].default
@@ -223,6 +237,8 @@ class Stabilizer:
         self._carrier_rate_dot_ok = False
         self._half_interval_s = 0.0
         self._rates_recent = False  # the rates are recent enough for the lever-arm correction
+        self._acc_short: tuple[float, float, float] = (0.0, 0.0, -GRAVITY_M_S2)  # accelerometer, 40 ms low-pass
+        self._k_short = SAMPLE_PERIOD_S / _BLEND_TAU_S
         self._carrier_m: kinematics.Mat3 | None = None
         self._carrier_heading_msg = 0.0
         self._heading_rate = 0.0
@@ -252,6 +268,7 @@ class Stabilizer:
         self._lever = lever if any(lever) else None
         self._feedforward = p.feedforward
         self._divisor = p.control_divisor
+        self._vehicle_tilt_weight = p.vehicle_tilt_weight
 
     def apply_config(self, section_cfg: dict[str, Any]) -> None:
         """New values of the `stabilizer` section (a MAVLink PARAM_SET), used from the next control cycle.
@@ -385,6 +402,46 @@ class Stabilizer:
             trig = (jp0, jy0, cp_, sp_, cy_, sy_)
             hx, hy = cy_ * vx + sy_ * vy, -sy_ * vx + cy_ * vy
             acc = (acc[0] - (cp_ * hx - sp_ * vz), acc[1] - hy, acc[2] - (sp_ * hx + cp_ * vz))
+        w_ref = self._vehicle_tilt_weight
+        if w_ref > 0.0 and joints_rad is not None and carrier_rates is not None and self._rates_recent:
+            # a second vertical: the autopilot's (its attitude, turned forward by its rates over the
+            # message's age), carried through the encoders' joint angles into the pitch frame, as the
+            # specific force a sensor at rest there would read. Blended into the accelerometer, it
+            # replaces that share of the accelerometer's noise and turn-on bias (ADIS16350: 1.85
+            # mg/sqrt(Hz), 0.7 mg in-run; 1 mg tilts the vertical by 0.057°) by the autopilot's own
+            # attitude error, which is independent of it; the gyro still carries everything fast
+            m = self._carrier_m
+            gx, gy, gz = m[2][0], m[2][1], m[2][2]
+            age = now - self._carrier_t
+            if age > 0.0:
+                # turned by the mean rate since the message: the message's rates and the extrapolated
+                r0 = self._carrier_rates
+                w0, w1, w2 = carrier_rates
+                w0, w1, w2 = 0.5 * (w0 + r0[0]), 0.5 * (w1 + r0[1]), 0.5 * (w2 + r0[2])
+                gx, gy, gz = (gx - (w1 * gz - w2 * gy) * age, gy - (w2 * gx - w0 * gz) * age,
+                              gz - (w0 * gy - w1 * gx) * age)
+            if trig is None:
+                cy_, sy_, cp_, sp_ = math.cos(jy0), math.sin(jy0), math.cos(jp0), math.sin(jp0)
+            else:
+                cp_, sp_, cy_, sy_ = trig[2], trig[3], trig[4], trig[5]
+            hx, hy = cy_ * gx + sy_ * gy, -sy_ * gx + cy_ * gy
+            g = -GRAVITY_M_S2
+            fx, fy, fz = g * (cp_ * hx - sp_ * gz), g * hy, g * (sp_ * hx + cp_ * gz)
+            # only where the accelerometer agrees with it: a reading off by more than the carrier's
+            # accelerations worth rejecting goes to the estimator whole, so that its gate sees the
+            # whole deviation, not a blend that hides part of it
+            k = self._k_short
+            lx, ly, lz = self._acc_short
+            lx += k * (acc[0] - lx)
+            ly += k * (acc[1] - ly)
+            lz += k * (acc[2] - lz)
+            self._acc_short = (lx, ly, lz)
+            dx, dy, dz = lx - fx, ly - fy, lz - fz
+            if dx * dx + dy * dy + dz * dz < _BLEND_AGREE_M_S2 * _BLEND_AGREE_M_S2:
+                acc = (acc[0] + w_ref * (fx - acc[0]), acc[1] + w_ref * (fy - acc[1]),
+                       acc[2] + w_ref * (fz - acc[2]))
+        else:
+            self._acc_short = acc
         est = self.attitude
         if trig is None and self._lever is not None:
             est.motion_uncompensated()  # no recent carrier rates: the lever arm's acceleration stays in `acc`

@@ -9,6 +9,14 @@ flight controller sends every link (`sitl.peers.traffic.AutopilotTraffic`, flavo
 STATUSTEXTs, PARAM_VALUE broadcasts, TIMESYNC, HOME_POSITION / GPS_GLOBAL_ORIGIN, SYS_STATUS, and the
 ground station's broadcasts it routes.
 
+Its attitude is not the truth: an autopilot's estimate of roll and pitch is off by what its
+accelerometer calibration left (the accelerometer's offset tilts its sensed vertical) and wanders as its
+sensors warm up. `AttitudeError` models that as a turn-on error per axis plus a Gauss-Markov wander
+(design choices, not measured figures: 0.1° 1σ is the tilt of about 1.7 mg of residual accelerometer
+offset; set `attitude_error=AttitudeError.none()` for the exact attitude). ATTITUDE and
+AUTOPILOT_STATE_FOR_GIMBAL_DEVICE report the same estimate; the rates are the true body rates (an
+autopilot's rates are its bias-corrected gyro, good to a few thousandths of a degree per second).
+
 Its boot clock (`time_boot_ms`/`time_boot_us`) may run at `clock_rate` times the world's (a SITL in
 lockstep falling behind or sped up, a crystal off by a few per cent); `reboot()` restarts it from zero.
 """
@@ -16,6 +24,8 @@ lockstep falling behind or sped up, a crystal off by a few per cent); `reboot()`
 from __future__ import annotations
 
 import math
+import random
+from dataclasses import dataclass
 from typing import Any
 
 from mavgimbal.link import ByteTransport
@@ -26,11 +36,46 @@ from sitl.motion import CarrierTruth
 from sitl.peers.traffic import AutopilotTraffic, Forwarded, ForwardingEncoder
 
 
+@dataclass(frozen=True)
+class AttitudeError:
+    """The error of the autopilot's roll and pitch estimate (module doc), per axis, in degrees."""
+
+    turn_on_deg: float = 0.1  # 1σ, drawn once per power-up
+    wander_deg: float = 0.05  # 1σ of the Gauss-Markov wander
+    wander_tau_s: float = 60.0
+
+    @staticmethod
+    def none() -> AttitudeError:
+        return AttitudeError(0.0, 0.0)
+
+
+class _AttitudeErrorProcess:
+    """Roll and pitch errors (rad) of `AttitudeError`, advanced at the times they are asked for."""
+
+    def __init__(self, model: AttitudeError, seed: int) -> None:
+        self._rng = random.Random(f"autopilot-attitude-{seed}")
+        r = math.radians
+        self._model = model
+        self._offset = (self._rng.gauss(0.0, r(model.turn_on_deg)), self._rng.gauss(0.0, r(model.turn_on_deg)))
+        self._wander = [self._rng.gauss(0.0, r(model.wander_deg)) for _ in range(2)]
+        self._t_s: float | None = None
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        m = self._model
+        if m.wander_deg > 0.0 and self._t_s is not None and t_s > self._t_s:
+            a = math.exp(-(t_s - self._t_s) / m.wander_tau_s)
+            s = math.radians(m.wander_deg) * math.sqrt(1.0 - a * a)
+            self._wander = [a * w + s * self._rng.gauss(0.0, 1.0) for w in self._wander]
+        self._t_s = t_s
+        return (self._offset[0] + self._wander[0], self._offset[1] + self._wander[1])
+
+
 class SimulatedAutopilot:
     def __init__(self, transport: ByteTransport, system_id: int = 1, component_id: int = 1,
                  attitude_rate_hz: float = 50.0, gimbal_state_rate_hz: float = 50.0, boot_s: float = 0.0,
-                 clock_rate: float = 1.0) -> None:
+                 clock_rate: float = 1.0, *, attitude_error: AttitudeError | None = None, seed: int = 0) -> None:
         self.transport = transport
+        self._attitude_error = _AttitudeErrorProcess(attitude_error or AttitudeError(), seed)
         self.mav = mav_on(transport, system_id, component_id)
         self.boot_s = boot_s
         self.clock_rate = clock_rate
@@ -82,7 +127,15 @@ class SimulatedAutopilot:
                                               msg.get_srcComponent())
 
     def reboot(self, now_s: float) -> None:
-        """Its boot clock starts again from zero (the streams keep their rates)."""
+        """Its attitude is not the truth: an autopilot's estimate of roll and pitch is off by what its
+accelerometer calibration left (the accelerometer's offset tilts its sensed vertical) and wanders as its
+sensors warm up. `AttitudeError` models that as a turn-on error per axis plus a Gauss-Markov wander
+(design choices, not measured figures: 0.1° 1σ is the tilt of about 1.7 mg of residual accelerometer
+offset; set `attitude_error=AttitudeError.none()` for the exact attitude). ATTITUDE and
+AUTOPILOT_STATE_FOR_GIMBAL_DEVICE report the same estimate; the rates are the true body rates (an
+autopilot's rates are its bias-corrected gyro, good to a few thousandths of a degree per second).
+
+Its boot clock starts again from zero (the streams keep their rates)."""
         self.boot_s = now_s
 
     def step(self, now_s: float, truth: CarrierTruth) -> None:
@@ -103,10 +156,12 @@ class SimulatedAutopilot:
             self.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC,
                                     mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink.MAV_STATE_ACTIVE)
         p, q, r = truth.rate_body_rad_s
+        er, ep = self._attitude_error.at(now_s)
+        roll, pitch = truth.roll_rad + er, truth.pitch_rad + ep
         att_id = mavlink.MAVLINK_MSG_ID_ATTITUDE
         if now_s >= self._next_s[att_id]:
             self._next_s[att_id] = max(self._next_s[att_id] + self.intervals_s[att_id], now_s - 0.1)
-            self.mav.attitude_send(boot_ms & 0xFFFFFFFF, truth.roll_rad, truth.pitch_rad, truth.yaw_rad, p, q, r)
+            self.mav.attitude_send(boot_ms & 0xFFFFFFFF, roll, pitch, truth.yaw_rad, p, q, r)
         pos_id = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
         if now_s >= self._next_s[pos_id]:
             self._next_s[pos_id] = max(self._next_s[pos_id] + self.intervals_s[pos_id], now_s - 0.1)
@@ -117,11 +172,10 @@ class SimulatedAutopilot:
         gs_id = mavlink.MAVLINK_MSG_ID_AUTOPILOT_STATE_FOR_GIMBAL_DEVICE
         if now_s >= self._next_s[gs_id]:
             self._next_s[gs_id] = max(self._next_s[gs_id] + self.intervals_s[gs_id], now_s - 0.1)
-            sr, cr = math.sin(truth.roll_rad), math.cos(truth.roll_rad)
-            yaw_rate = (q * sr + r * cr) / max(math.cos(truth.pitch_rad), 1e-3)
+            sr, cr = math.sin(roll), math.cos(roll)
+            yaw_rate = (q * sr + r * cr) / max(math.cos(pitch), 1e-3)
             self.mav.autopilot_state_for_gimbal_device_send(
-                0, 0, int(since_boot_s * 1e6), list(euler_to_quat(truth.roll_rad, truth.pitch_rad,
-                                                                            truth.yaw_rad)),
+                0, 0, int(since_boot_s * 1e6), list(euler_to_quat(roll, pitch, truth.yaw_rad)),
                 0, NAN, NAN, NAN, 0, NAN,
                 mavlink.ESTIMATOR_ATTITUDE, mavlink.MAV_LANDED_STATE_IN_AIR, yaw_rate if yaw_rate else 1e-5)
         self._next_any_s = min(self._next_heartbeat_s, *self._next_s.values())

@@ -248,10 +248,10 @@ class Simulation:
             app_end = open_transport(f"udpin:127.0.0.1:{port}")
             ap_end = open_transport(f"udpout:127.0.0.1:{port}")
             self._closers += [app_end.close, ap_end.close]
-            self.autopilot = SimulatedAutopilot(ap_end, boot_s=clock.now_s())
+            self.autopilot = SimulatedAutopilot(ap_end, boot_s=clock.now_s(), seed=options.seed)
         else:
             ap_end, app_end = memory_pipe()
-            self.autopilot = SimulatedAutopilot(ap_end, boot_s=clock.now_s())
+            self.autopilot = SimulatedAutopilot(ap_end, boot_s=clock.now_s(), seed=options.seed)
         transports: dict[str, Transport] = {"autopilot": app_end}
         if options.realtime and options.gcs:
             gcs_end = open_transport(options.gcs)

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from mavgimbal import config, kinematics
-from mavgimbal.motors import MotorState
+from mavgimbal.motors import MotorState, with_backend_gains
 from mavgimbal.rotations import euler_to_quat
 from mavgimbal.stabilizer import CONFIG, Stabilizer, StabilizerParams
 from mavgimbal.types import (
@@ -248,3 +248,60 @@ def test_unknown_body_rates_keep_the_attitude_but_drop_the_feedforward():
     assert cmd.pitch_joint_rate_rad_s == 0.0 and cmd.yaw_joint_rate_rad_s == pytest.approx(0.01)
     assert st.fresh and st.heading_rad == pytest.approx(0.7)
     assert st.state(0.1, HOLD, no_rates, (0.0, 0.0), GimbalDeviceError.NONE).yaw_earth_rad == pytest.approx(0.7)
+
+
+# ---------------------------------------------------------------- the autopilot's vertical
+
+
+def _tilt_error_after(weight: float, *, joints, rates_recent: bool = True, seconds: float = 20.0) -> float:
+    """Pitch estimate error (rad) of a level, still IMU whose accelerometer reads 3 mg too much along x
+    (a tilt of 0.17°), with a level autopilot reporting at 50 Hz (or with every message 0.2 s old: still
+    fresh, no longer recent)."""
+    st = Stabilizer(StabilizerParams(vehicle_tilt_weight=weight))
+    bias = 3e-3 * GRAVITY_M_S2
+    acc = (LEVEL[0] + bias, LEVEL[1], LEVEL[2])
+    t = 0.0
+    while t < seconds:
+        msg_t = round(t / 0.02) * 0.02 if rates_recent else t - 0.2
+        st.update(sample(t, acc=acc), HOLD, carrier(msg_t, (0.0, 0.0, 0.0)), joints)
+        t += DT
+    return st.attitude.pitch_rad
+
+
+def test_the_autopilots_vertical_takes_its_share_of_the_accelerometers_bias():
+    alone = _tilt_error_after(0.0, joints=(0.0, 0.0))
+    assert alone == pytest.approx(math.atan(3e-3), rel=0.05)  # the accelerometer alone: its whole bias
+    for w in (0.5, 0.8):
+        assert _tilt_error_after(w, joints=(0.0, 0.0)) == pytest.approx((1.0 - w) * alone, rel=0.05)
+
+
+def test_the_autopilots_vertical_is_carried_through_the_measured_joints():
+    # camera pitched down 30° by its joint on a level vehicle: the vertical the autopilot gives is the
+    # pitch frame's, so the estimate still converges on the (biased) accelerometer's pitch
+    pitch = D(-30.0)
+    st = Stabilizer(StabilizerParams(vehicle_tilt_weight=0.95))
+    t = 0.0
+    while t < 10.0:
+        st.update(sample(t, acc=tilted_accel(0.0, pitch)), HOLD, carrier(round(t / 0.02) * 0.02, (0.0, 0.0, 0.0)),
+                  (pitch, D(40.0)))
+        t += DT
+    assert st.attitude.pitch_rad == pytest.approx(pitch, abs=D(0.01))
+    assert st.attitude.roll_rad == pytest.approx(0.0, abs=D(0.01))
+
+
+def test_without_measured_joints_or_recent_rates_the_accelerometer_stands_alone():
+    alone = _tilt_error_after(0.0, joints=(0.0, 0.0))
+    assert _tilt_error_after(0.8, joints=None) == pytest.approx(alone, rel=0.05)
+    assert _tilt_error_after(0.8, joints=(0.0, 0.0), rates_recent=False) == pytest.approx(
+        _tilt_error_after(0.0, joints=(0.0, 0.0), rates_recent=False), abs=1e-9)
+
+
+def test_servo_backends_default_to_the_accelerometer_alone():
+    # they report the commanded joint angles, not measured ones
+    for backend in ("ardupilot-servo", "px4-actuator"):
+        assert with_backend_gains({"motors": {"backend": backend}})["stabilizer"]["vehicle_tilt_weight"] == 0.0
+    assert config.check(with_backend_gains({"motors": {"backend": "ardupilot-servo"}}))["stabilizer"][
+        "vehicle_tilt_weight"] == 0.0
+    assert config.default_config()["stabilizer"]["vehicle_tilt_weight"] == 0.5
+    with pytest.raises(config.ConfigError, match="stabilizer.vehicle_tilt_weight"):
+        config.check({"stabilizer": {"vehicle_tilt_weight": 1.5}})

@@ -45,7 +45,10 @@ CONFIG: Section = {
 # integral small, or it winds up against that lag and diverges (with the ODrive's gains it does).
 SERVO_GAINS = {f"{axis}_{key}": value for axis in ("pitch", "yaw")
                for key, value in (("angle_gain_per_s", 5.0), ("rate_p_gain", 0.3), ("rate_i_gain_per_s", 10.0))}
-DEFAULT_GAINS: dict[str, dict[str, float]] = {ODRIVE: {}, servo.ARDUPILOT: SERVO_GAINS, servo.PX4: SERVO_GAINS}
+# Servo backends report the commanded joint angles, not measured ones, so the autopilot's vertical
+# cannot be carried through them into the pitch frame (stabilizer.vehicle_tilt_weight)
+SERVO_DEFAULTS = {**SERVO_GAINS, "vehicle_tilt_weight": 0.0}
+DEFAULT_GAINS: dict[str, dict[str, float]] = {ODRIVE: {}, servo.ARDUPILOT: SERVO_DEFAULTS, servo.PX4: SERVO_DEFAULTS}
 
 
 def with_backend_gains(data: Any) -> Any:
