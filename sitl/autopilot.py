@@ -24,9 +24,10 @@ lockstep falling behind or sped up, a crystal off by a few per cent); `reboot()`
 from __future__ import annotations
 
 import math
-import random
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from mavgimbal.link import ByteTransport
 from mavgimbal.mavlink_dialect import NAN, mavlink
@@ -53,11 +54,11 @@ class _AttitudeErrorProcess:
     """Roll and pitch errors (rad) of `AttitudeError`, advanced at the times they are asked for."""
 
     def __init__(self, model: AttitudeError, seed: int) -> None:
-        self._rng = random.Random(f"autopilot-attitude-{seed}")
+        self._rng = np.random.default_rng((seed, 0x41505454))  # its own stream, apart from the sensor's
         r = math.radians
         self._model = model
-        self._offset = (self._rng.gauss(0.0, r(model.turn_on_deg)), self._rng.gauss(0.0, r(model.turn_on_deg)))
-        self._wander = [self._rng.gauss(0.0, r(model.wander_deg)) for _ in range(2)]
+        self._offset = tuple(float(x) for x in self._rng.normal(0.0, r(model.turn_on_deg), 2))
+        self._wander = [float(x) for x in self._rng.normal(0.0, r(model.wander_deg), 2)]
         self._t_s: float | None = None
 
     def at(self, t_s: float) -> tuple[float, float]:
@@ -65,7 +66,8 @@ class _AttitudeErrorProcess:
         if m.wander_deg > 0.0 and self._t_s is not None and t_s > self._t_s:
             a = math.exp(-(t_s - self._t_s) / m.wander_tau_s)
             s = math.radians(m.wander_deg) * math.sqrt(1.0 - a * a)
-            self._wander = [a * w + s * self._rng.gauss(0.0, 1.0) for w in self._wander]
+            n = self._rng.normal(0.0, 1.0, 2)
+            self._wander = [a * self._wander[0] + s * float(n[0]), a * self._wander[1] + s * float(n[1])]
         self._t_s = t_s
         return (self._offset[0] + self._wander[0], self._offset[1] + self._wander[1])
 
