@@ -83,6 +83,12 @@ def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
 
+# The enum members `update` compares with, as module constants: reading a member through its class
+# costs a descriptor call (CPython 3.11), several per control cycle.
+_ANGLE, _RATE, _NEUTRAL, _RETRACT = SetpointMode.ANGLE, SetpointMode.RATE, SetpointMode.NEUTRAL, SetpointMode.RETRACT
+_VEHICLE, _EARTH = YawFrame.VEHICLE, YawFrame.EARTH
+
+
 _D = defaults(CONFIG)  # the one set of defaults: the schema's
 
 
@@ -266,7 +272,7 @@ class SetpointShaper:
             hr = 0.0
         mode = sp.mode
         self.mode = mode
-        stabilize = mode is not SetpointMode.RETRACT
+        stabilize = mode is not _RETRACT
         if stabilize != self.stabilize:
             # changing between horizon/vehicle-frame and joint references: restart from the measurement
             # (keeping the rates: the carrier's motion between the two spaces is unknown here, and a
@@ -277,7 +283,7 @@ class SetpointShaper:
             else:
                 self.pitch_ref.angle_rad = frame_pitch_rad
                 self.yaw_ref.angle_rad = wrap_pi(frame_yaw_rad)
-            self.yaw_frame = YawFrame.VEHICLE
+            self.yaw_frame = _VEHICLE
             self.stabilize = stabilize
 
         # ---- what each axis is asked to do: (target angle | None, speed limit) or a rate
@@ -289,53 +295,53 @@ class SetpointShaper:
         yaw_speed = p.yaw_max_rate_rad_s
         want_frame = sp.yaw_frame
         self.rates_expired = False
-        if mode is SetpointMode.ANGLE or mode is SetpointMode.RATE:
+        if mode is _ANGLE or mode is _RATE:
             expired = now_s - sp.t_s > p.rate_timeout_s
-            if mode is SetpointMode.ANGLE and sp.pitch_rad is not None:
+            if mode is _ANGLE and sp.pitch_rad is not None:
                 pitch_target = sp.pitch_rad
                 if sp.pitch_rate_rad_s is not None and sp.pitch_rate_rad_s != 0.0:
                     pitch_speed = min(abs(sp.pitch_rate_rad_s), pitch_speed)
             elif sp.pitch_rate_rad_s is not None:
                 pitch_rate = 0.0 if expired else sp.pitch_rate_rad_s
                 self.rates_expired |= expired
-            elif mode is SetpointMode.RATE:
+            elif mode is _RATE:
                 pitch_rate = 0.0
-            if mode is SetpointMode.ANGLE and sp.yaw_rad is not None:
+            if mode is _ANGLE and sp.yaw_rad is not None:
                 yaw_target = wrap_pi(sp.yaw_rad)
                 if sp.yaw_rate_rad_s is not None and sp.yaw_rate_rad_s != 0.0:
                     yaw_speed = min(abs(sp.yaw_rate_rad_s), yaw_speed)
             elif sp.yaw_rate_rad_s is not None:
                 yaw_rate = 0.0 if expired else sp.yaw_rate_rad_s
                 self.rates_expired |= expired
-            elif mode is SetpointMode.RATE:
+            elif mode is _RATE:
                 yaw_rate = 0.0
-        elif mode is SetpointMode.NEUTRAL:
+        elif mode is _NEUTRAL:
             pitch_target, yaw_target = p.neutral_pitch_rad, p.neutral_yaw_rad
-            want_frame = YawFrame.VEHICLE
-        elif mode is SetpointMode.RETRACT:
+            want_frame = _VEHICLE
+        elif mode is _RETRACT:
             pitch_target, yaw_target = p.retract_pitch_rad, p.retract_yaw_rad
-            want_frame = YawFrame.VEHICLE
+            want_frame = _VEHICLE
         # HOLD: no target and no rate on either axis -> both stop and stay
 
         # ---- yaw frame: switch (continuously, through the heading) or fall back without a heading
         yaw_frozen = False
         if want_frame is not self.yaw_frame:
             if heading_rad is not None:
-                if want_frame is YawFrame.EARTH:
+                if want_frame is _EARTH:
                     self.yaw_ref.angle_rad = wrap_pi(self.yaw_ref.angle_rad + heading_rad)
                     self.yaw_ref.rate_rad_s += hr
                 else:
                     self.yaw_ref.angle_rad = wrap_pi(self.yaw_ref.angle_rad - heading_rad)
                     self.yaw_ref.rate_rad_s -= hr
                 self.yaw_frame = want_frame
-            elif want_frame is YawFrame.VEHICLE:
+            elif want_frame is _VEHICLE:
                 # leaving a frozen earth frame without a heading: restart from the measured yaw, rate
                 # kept (the heading rate is unknown, taken as 0)
                 self.yaw_ref.angle_rad = wrap_pi(camera_yaw_vehicle_rad)
-                self.yaw_frame = YawFrame.VEHICLE
+                self.yaw_frame = _VEHICLE
             else:
                 yaw_frozen = True  # stay in the vehicle frame, stopped, until the heading is known
-        if self.yaw_frame is YawFrame.EARTH and heading_rad is None:
+        if self.yaw_frame is _EARTH and heading_rad is None:
             yaw_frozen = True
         self.yaw_earth_unavailable = yaw_frozen
 
@@ -357,7 +363,7 @@ class SetpointShaper:
         # ---- yaw
         ax = self.yaw_ref
         amax = p.yaw_max_accel_rad_s2
-        earth = self.yaw_frame is YawFrame.EARTH
+        earth = self.yaw_frame is _EARTH
         # yaw relative to the vehicle, where the limits live (the earth frame needs the heading)
         if earth and not yaw_frozen:
             offset = heading_rad  # earth = vehicle + heading

@@ -72,6 +72,8 @@ SAMPLE_PERIOD_S = 1.0 / 819.2
 _RETRACT_DONE_RAD = math.radians(1.0)
 _EXTRAPOLATE_S = 0.05  # the carrier's rates and heading are extrapolated over at most this age
 _GAP_S = 10.0 * SAMPLE_PERIOD_S  # a longer interval between samples is a gap in the data, not a period
+# enum members read every cycle, as module constants (through the class, a descriptor call in CPython 3.11)
+_EARTH, _DRIVE = YawFrame.EARTH, MotorState.DRIVE
 
 # The control gains, one set per axis (the axes carry different inertia; `mavgimbal tune` sets each on
 # its own identified plant): (key after the axis prefix, default, doc, max). The defaults are the ODrive's
@@ -222,6 +224,8 @@ class Stabilizer:
         self._carrier_jerk = (0.0, 0.0, 0.0)
         self._carrier_rate_dot_ok = False
         self._half_interval_s = 0.0
+        self._carrier_d0 = (0.0, 0.0, 0.0)  # the rates' derivative at the message time (below)
+        self._recent_horizon_s = _EXTRAPOLATE_S  # rates older than this are not recent
         self._rates_recent = False  # the rates are recent enough for the lever-arm correction
         self._carrier_m: kinematics.Mat3 | None = None
         self._carrier_heading_msg = 0.0
@@ -325,6 +329,11 @@ class Stabilizer:
                     self._half_interval_s = 0.0
                 self._carrier_rates = n
                 self._rates_t = carrier.t_s
+                # per message: ω̇ at the message time is the mid-interval difference moved forward by half
+                # an interval; the lever-arm correction's horizon (below)
+                d, j, h = self._carrier_mid_rate_dot, self._carrier_jerk, self._half_interval_s
+                self._carrier_d0 = (d[0] + j[0] * h, d[1] + j[1] * h, d[2] + j[2] * h)
+                self._recent_horizon_s = max(_EXTRAPOLATE_S, 3.0 * h)
         self.fresh = True
         age = now_s - carrier.t_s
         if age < 0.0:
@@ -338,17 +347,15 @@ class Stabilizer:
         # extrapolation horizon (or one and a half message intervals, for a slow stream) it would hold a
         # past value, a constant error that the estimator's low-pass keeps, while the sway's own
         # acceleration, left in, averages out
-        self._rates_recent = now_s - carrier.t_s <= max(_EXTRAPOLATE_S, 3.0 * self._half_interval_s)
+        self._rates_recent = now_s - carrier.t_s <= self._recent_horizon_s
         age = now_s - (self._rates_t if self._rates_t is not None else carrier.t_s)
         if age < 0.0:
             age = 0.0
         elif age > _EXTRAPOLATE_S:
             age = _EXTRAPOLATE_S
-        # second-order extrapolation to now: ω(now) = ω + ω̇·age + ½·jerk·age², where ω̇ at the message
-        # time is the mid-interval difference moved forward by half an interval
-        r, d, j = self._carrier_rates, self._carrier_mid_rate_dot, self._carrier_jerk
-        h = self._half_interval_s
-        d0 = (d[0] + j[0] * h, d[1] + j[1] * h, d[2] + j[2] * h)
+        # second-order extrapolation to now: ω(now) = ω + ω̇·age + ½·jerk·age², with ω̇ at the message
+        # time (`_carrier_d0`)
+        r, d0, j = self._carrier_rates, self._carrier_d0, self._carrier_jerk
         self._carrier_rate_dot = (d0[0] + j[0] * age, d0[1] + j[1] * age, d0[2] + j[2] * age)
         a2 = 0.5 * age * age
         return (r[0] + d0[0] * age + j[0] * a2, r[1] + d0[1] * age + j[1] * a2, r[2] + d0[2] * age + j[2] * a2)
@@ -452,7 +459,7 @@ class Stabilizer:
         # references read from the shaper's reference values (attributes: no property call per cycle)
         ref_p, ref_yaw = sh.pitch_ref, sh.yaw_ref
         pitch_rate_ref = ref_p.rate_rad_s + self._ka_p * (ref_p.angle_rad - pitch)
-        if sh.yaw_frame is YawFrame.EARTH:
+        if sh.yaw_frame is _EARTH:
             yaw_rate_ref = ref_yaw.rate_rad_s + self._ka_y * wrap_pi(ref_yaw.angle_rad - self.camera_yaw_earth_rad)
         else:
             # follow: the vehicle's own yaw rate (when known) plus the shaped motion relative to it
@@ -506,7 +513,7 @@ class Stabilizer:
         self.at_yaw_limit = sh.at_yaw_limit or push_y
         if joints_rad is None:
             self._joint_yaw_est += cmd_y * dtc
-        self._cmd = MotorCommand(MotorState.DRIVE, cmd_p, cmd_y)
+        self._cmd = MotorCommand(_DRIVE, cmd_p, cmd_y)
         return self._cmd
 
     def _retract(self, jp: float, jy: float) -> MotorCommand:

@@ -766,20 +766,58 @@ class SimulatedAdis16350:
             # stage, shared index); plain scalars: half the cost of list comprehensions here
             i = self._fir_i
             inv = self._inv_taps
-            b1, b2, t1, t2 = self._fir1, self._fir2, self._sum1, self._sum2
-            ys6 = []
-            for c, x in enumerate((x0, x1, x2, x3, x4, x5)):
-                r = b1[c]
-                s = t1[c] + x - r[i]
-                r[i] = x
-                t1[c] = s
-                y = s * inv
-                r = b2[c]
-                s = t2[c] + y - r[i]
-                r[i] = y
-                t2[c] = s
-                ys6.append(s * inv)
-            y0, y1_, y2, y3, y4, y5 = ys6
+            (r0, r1, r2, r3, r4, r5), (q0, q1, q2, q3, q4, q5) = self._fir1, self._fir2
+            t1, t2 = self._sum1, self._sum2
+            # per channel: s1 += x - oldest; y1 = s1/N; s2 += y1 - oldest; y = s2/N (unrolled: the
+            # loop's bookkeeping cost as much as the arithmetic)
+            s = t1[0] + x0 - r0[i]
+            r0[i] = x0
+            t1[0] = s
+            y = s * inv
+            s = t2[0] + y - q0[i]
+            q0[i] = y
+            t2[0] = s
+            y0 = s * inv
+            s = t1[1] + x1 - r1[i]
+            r1[i] = x1
+            t1[1] = s
+            y = s * inv
+            s = t2[1] + y - q1[i]
+            q1[i] = y
+            t2[1] = s
+            y1_ = s * inv
+            s = t1[2] + x2 - r2[i]
+            r2[i] = x2
+            t1[2] = s
+            y = s * inv
+            s = t2[2] + y - q2[i]
+            q2[i] = y
+            t2[2] = s
+            y2 = s * inv
+            s = t1[3] + x3 - r3[i]
+            r3[i] = x3
+            t1[3] = s
+            y = s * inv
+            s = t2[3] + y - q3[i]
+            q3[i] = y
+            t2[3] = s
+            y3 = s * inv
+            s = t1[4] + x4 - r4[i]
+            r4[i] = x4
+            t1[4] = s
+            y = s * inv
+            s = t2[4] + y - q4[i]
+            q4[i] = y
+            t2[4] = s
+            y4 = s * inv
+            s = t1[5] + x5 - r5[i]
+            r5[i] = x5
+            t1[5] = s
+            y = s * inv
+            s = t2[5] + y - q5[i]
+            q5[i] = y
+            t2[5] = s
+            y5 = s * inv
             if self._slow_settle:
                 # temperatures, supply, AUX: filtered too, but only while their input has changed in
                 # the last 2N samples; after that the filter's output equals its (constant) input.

@@ -78,9 +78,14 @@ class PlantTruth(NamedTuple):
     r_earth_camera: Mat3  # pitch frame (camera) -> NED
 
 
+# motor states read every step, as module constants (through the class, a descriptor call in CPython 3.11)
+_OFF, _HOLD, _NEUTRAL = MotorState.OFF, MotorState.HOLD, MotorState.NEUTRAL
+
+
 class GimbalPlant:
     def __init__(self, params: PlantParams | None = None, pitch0_rad: float = 0.0, yaw0_rad: float = 0.0) -> None:
-        self.p = params or PlantParams()
+        self.p = p = params or PlantParams()
+        self._k_vel = 2.0 * math.pi * p.velocity_loop_bandwidth_hz  # the velocity loop's gain (rad/s)
         self.pitch_rad = pitch0_rad
         self.yaw_rad = yaw0_rad
         self.pitch_rate_rad_s = 0.0
@@ -93,13 +98,13 @@ class GimbalPlant:
 
     def _rate_command(self, rate_cmd: float, angle: float) -> float | None:
         """The joint-rate target of the motor driver's velocity loop, None when it applies no torque."""
-        p = self.p
         state = self.command.state
-        if state is MotorState.OFF:
+        if state is _OFF:
             return None
-        if state is MotorState.HOLD:
+        p = self.p
+        if state is _HOLD:
             rate_cmd = 0.0
-        elif state is MotorState.NEUTRAL:
+        elif state is _NEUTRAL:
             rate_cmd = -p.neutral_gain_per_s * angle
         lim = p.max_joint_rate_rad_s
         return lim if rate_cmd > lim else (-lim if rate_cmd < -lim else rate_cmd)
@@ -117,7 +122,7 @@ class GimbalPlant:
         other = self._friction(rate) / inertia - carrier_accel
         if target is None:
             return rate + dt_s * other
-        k = 2.0 * math.pi * self.p.velocity_loop_bandwidth_hz
+        k = self._k_vel
         new_rate = (rate + dt_s * (k * target + other)) / (1.0 + dt_s * k)
         torque = inertia * k * (target - new_rate)
         t_max = self.p.max_torque_nm
@@ -148,10 +153,18 @@ class GimbalPlant:
                                                    p.yaw_inertia_kg_m2, az, dt_s)
         self.pitch_rad += dt_s * self.pitch_rate_rad_s
         self.yaw_rad += dt_s * self.yaw_rate_rad_s
-        self.pitch_rad, self.pitch_rate_rad_s, self.at_pitch_stop = self._stop(
-            self.pitch_rad, self.pitch_rate_rad_s, p.pitch_limits_rad)
-        self.yaw_rad, self.yaw_rate_rad_s, self.at_yaw_stop = self._stop(
-            self.yaw_rad, self.yaw_rate_rad_s, p.yaw_limits_rad)
+        lo, hi = p.pitch_limits_rad
+        if lo <= self.pitch_rad <= hi:  # (inside the stops: `_stop` would change nothing)
+            self.at_pitch_stop = False
+        else:
+            self.pitch_rad, self.pitch_rate_rad_s, self.at_pitch_stop = self._stop(
+                self.pitch_rad, self.pitch_rate_rad_s, p.pitch_limits_rad)
+        lo, hi = p.yaw_limits_rad
+        if lo <= self.yaw_rad <= hi:
+            self.at_yaw_stop = False
+        else:
+            self.yaw_rad, self.yaw_rate_rad_s, self.at_yaw_stop = self._stop(
+                self.yaw_rad, self.yaw_rate_rad_s, p.yaw_limits_rad)
         return self.truth(carrier)
 
     @staticmethod

@@ -10,6 +10,9 @@ from mavgimbal.estimation.common import DEG, EstimatorBase, G, quat_to_pitch_rol
 from mavgimbal.rotations import quat_integrate
 from mavgimbal.schema import Key, Section, validate
 
+_SQRT2 = math.sqrt(2.0)
+_TWO_PI = 2.0 * math.pi
+
 CONFIG: Section = {
     "tau_acc_s": Key(3.0, "time constant of the inertial-frame accelerometer low-pass that defines "
                      "the gravity direction (s)", min=0.01, max=1000.0),
@@ -117,7 +120,9 @@ class TiltEstimator(EstimatorBase):
         "_tau_duty", "_timeout", "_w_rej", "_startup", "_kb", "_spin2", "_avg_rate2", "_bclip", "_rest_g2",
         "_rest_a2", "_rest_min", "_rest_on", "_tau_rest", "_tau_brest", "_gsat", "_asat", "_dt_max",
         # derived from the sample period, recomputed when it changes
-        "_coef_dt", "_bw_coef", "_bw_tau", "_k_fast", "_k_rest", "_k_brest", "_k_duty"})
+        "_coef_dt", "_bw_coef", "_bw_tau", "_k_fast", "_k_rest", "_k_brest", "_k_duty",
+        # a cache of the outputs of (qa, qg) (`_outputs`) and of the gravity low-pass's time constant
+        "_out_cache", "_tau_cache"})
 
     def __init__(self, params: dict[str, Any] | None = None) -> None:
         p = validate(self.SECTION, params, f"estimator.{self.KIND}")
@@ -151,6 +156,8 @@ class TiltEstimator(EstimatorBase):
         self._dt_max = p["dt_max_s"]
         self._coef_dt = -1.0
         self._bw_tau = self._tau_start  # until the first sample sets the coefficients
+        self._out_cache: tuple[Any, ...] = (None, None)
+        self._tau_cache: tuple[float, bool, float] = (math.nan, False, 0.0)
         self.reset()
 
     def reset(self) -> None:
@@ -188,20 +195,35 @@ class TiltEstimator(EstimatorBase):
 
     # ------------------------------------------------------------ outputs
 
+    def _outputs(self) -> tuple[Any, ...]:
+        """(qa, qg, qa ⊗ qg, pitch, roll), computed once per change of ``qa`` or ``qg``.
+
+        Both are immutable tuples, replaced whenever they change, and the cache holds the two it was
+        computed from, so an identity test tells whether it still describes them.
+        """
+        qa, qg = self.qa, self.qg
+        out = self._out_cache
+        if out[0] is qa and out[1] is qg:
+            return out
+        aw, ax, ay, az = qa
+        gw, gx, gy, gz = qg
+        w, x, y, z = q = (aw * gw - ax * gx - ay * gy - az * gz, aw * gx + ax * gw + ay * gz - az * gy,
+                          aw * gy - ax * gz + ay * gw + az * gx, aw * gz + ax * gy - ay * gx + az * gw)
+        pitch, roll = quat_to_pitch_roll(w, x, y, z)
+        out = self._out_cache = (qa, qg, q, pitch, roll)
+        return out
+
     @property
     def quaternion(self) -> tuple[float, float, float, float]:
-        aw, ax, ay, az = self.qa
-        gw, gx, gy, gz = self.qg
-        return (aw * gw - ax * gx - ay * gy - az * gz, aw * gx + ax * gw + ay * gz - az * gy,
-                aw * gy - ax * gz + ay * gw + az * gx, aw * gz + ax * gy - ay * gx + az * gw)
+        return self._outputs()[2]
 
     @property
     def pitch_rad(self) -> float:
-        return quat_to_pitch_roll(*self.quaternion)[0]
+        return self._outputs()[3]
 
     @property
     def roll_rad(self) -> float:
-        return quat_to_pitch_roll(*self.quaternion)[1]
+        return self._outputs()[4]
 
     @property
     def bias_rad_s(self) -> tuple[float, float, float]:
@@ -253,21 +275,25 @@ class TiltEstimator(EstimatorBase):
         (the loop's own settling, a turn-on bias not yet learnt) decays with a short time constant;
         it then grows linearly to ``tau_acc_s``, the value that balances the sensor's noises.
         """
+        memo_t, memo_over, memo_tau = self._tau_cache
+        if t_run == memo_t and self._ramp_over is memo_over:  # (asked twice per sample while it ramps)
+            return memo_tau
         tau = self._tau_acc
         t = t_run - self._startup
         if self._tau_start < tau and t < self._tau_ramp and not self._ramp_over:
-            if t <= 0.0:
-                return self._tau_start
-            return self._tau_start + (tau - self._tau_start) * (t / self._tau_ramp)
+            tau = self._tau_start if t <= 0.0 else self._tau_start + (tau - self._tau_start) * (t / self._tau_ramp)
+        self._tau_cache = (t_run, self._ramp_over, tau)
         return tau
 
     @staticmethod
     def _butter(tau_s: float, dt: float) -> tuple[float, float, float]:
         # second-order Butterworth by the bilinear transform, cut-off sqrt(2)/(2 pi tau) as in VQF
-        fc = math.sqrt(2.0) / (2.0 * math.pi * tau_s)
-        c = math.tan(math.pi * min(fc * dt, 0.45))
-        d = c * c + math.sqrt(2.0) * c + 1.0
-        return c * c / d, 2.0 * (c * c - 1.0) / d, (1.0 - math.sqrt(2.0) * c + c * c) / d
+        fc = _SQRT2 / (_TWO_PI * tau_s)
+        c = fc * dt
+        c = math.tan(math.pi * (0.45 if 0.45 < c else c))  # min(c, 0.45)
+        cc = c * c
+        d = cc + _SQRT2 * c + 1.0
+        return cc / d, 2.0 * (cc - 1.0) / d, (1.0 - _SQRT2 * c + cc) / d
 
     def _init_from(self, ax: float, ay: float, az: float) -> bool:
         n = math.sqrt(ax * ax + ay * ay + az * az)
