@@ -727,7 +727,7 @@ class Adis16350:
         except OSError as e:  # the spidev backend: the device went away
             return ImuFault(now, ImuFaultKind.NOT_RESPONDING, f"SPI transfer failed: {e}")
         # w[0] is the answer to whatever came before: discarded. w[1..9] = _SAMPLE_SET.
-        supply, gx, gy, gz, ax, ay, az, temp, echo = w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9]
+        _, supply, gx, gy, gz, ax, ay, az, temp, echo = w
         if now < self._busy_until_s and (echo != self.smpl_prd
                                          or not (supply & ND_BIT or gx & gy & gz & ax & ay & az & ND_BIT)):
             return ImuFault(now, ImuFaultKind.BUSY, "executing a command (autonull or flash update)")

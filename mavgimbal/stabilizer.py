@@ -376,7 +376,7 @@ class Stabilizer:
         heading = self.heading_rad
         acc = sample.accel_m_s2
         jp0, jy0 = joints_rad if joints_rad is not None else self.joints_rad
-        trig: tuple[float, ...] | None = None  # (pitch, yaw, cos/sin pitch, cos/sin yaw) of the joints
+        lever_done = False  # the lever arm's acceleration was removed (then cp_.. are the joints' trig)
         if carrier_rates is not None and self._lever is not None and self._rates_recent:
             # the IMU sits away from the carrier's rotation centre: remove α×r + ω×(ω×r) (carrier axes,
             # rotated into the pitch frame) so the accelerometer sees gravity, not the carrier's rotation
@@ -389,11 +389,11 @@ class Stabilizer:
             vz = a0 * ry - a1 * rx + w0 * c1 - w1 * c0
             cy_, sy_ = math.cos(jy0), math.sin(jy0)
             cp_, sp_ = math.cos(jp0), math.sin(jp0)
-            trig = (jp0, jy0, cp_, sp_, cy_, sy_)
+            lever_done = True
             hx, hy = cy_ * vx + sy_ * vy, -sy_ * vx + cy_ * vy
             acc = (acc[0] - (cp_ * hx - sp_ * vz), acc[1] - hy, acc[2] - (sp_ * hx + cp_ * vz))
         est = self.attitude
-        if trig is None and self._lever is not None:
+        if not lever_done and self._lever is not None:
             est.motion_uncompensated()  # no recent carrier rates: the lever arm's acceleration stays in `acc`
         est.update(sample.gyro_rad_s, acc, dt)
         roll, pitch = est.roll_rad, est.pitch_rad
@@ -415,8 +415,8 @@ class Stabilizer:
                     self.camera_yaw_earth_rad = wrap_pi(heading + jy)
                 jy, jp = kinematics.joints_for_line_of_sight(self._carrier_m, pitch, self.camera_yaw_earth_rad)
         self.joints_rad = (jp, jy)
-        if trig is not None and trig[0] == jp and trig[1] == jy:
-            cjp, sjp, cjy, sjy = trig[2], trig[3], trig[4], trig[5]
+        if lever_done and jp0 == jp and jy0 == jy:
+            cjp, sjp, cjy, sjy = cp_, sp_, cy_, sy_
         else:
             cjp, sjp, cjy, sjy = math.cos(jp), math.sin(jp), math.cos(jy), math.sin(jy)
 

@@ -55,6 +55,7 @@ from mavgimbal.types import GRAVITY_M_S2
 
 _RAD_TO_DEG = 180.0 / math.pi
 _INV_ACCEL_SCALE = 1.0 / 2.522e-3  # output LSB per g
+_INV_G = 1.0 / GRAVITY_M_S2
 _BASE_RATE_HZ = 819.2  # the rate the front end's noise is specified at (SMPL_PRD = 0x01)
 _BLOCK = 4096  # noise samples generated per numpy call
 _EPS_S = 1e-7  # clock tolerance: lockstep time is a sum of float periods
@@ -72,6 +73,9 @@ for _r in REGISTERS.values():
     _DEFAULT[_r.addr >> 1] = _r.default or 0
     if _r.access == "r":
         _READ_ONLY.add(_r.addr >> 1)
+# reads that only return the register (no output word, STATUS, GPIO, COMMAND or reserved): `_frame`'s
+# last case, which the bus answers without calling it
+_PLAIN_READ = tuple(not (1 <= i <= 12 or i in (_I_GPIO, _I_STATUS, _I_COMMAND)) for i in range(32))
 _NV_FULL = [r.addr >> 1 for r in REGISTERS.values() if r.nv == "nv" and r.access == "rw"]
 _SENSOR_BITS = {"XGYRO": 10, "YGYRO": 11, "ZGYRO": 12, "XACCL": 13, "YACCL": 14, "ZACCL": 15}
 
@@ -214,8 +218,10 @@ class SimulatedSpiBus:
             return self._transfer_special(frames)
         frame = sim._frame
         outw = sim._out
+        regs = sim._regs
         nd_all = sim._nd_all
-        out = []
+        out: list[int] = []
+        append = out.append
         pending = sim._pending
         # ND, EA and the timing verdict live in locals across frames; only a frame that is not an
         # output-register read (handled by _frame) can change them, so they are re-read after one.
@@ -226,7 +232,7 @@ class SimulatedSpiBus:
             if not timing_ok:  # per frame: a write to SMPL_PRD can change the mode mid-transfer
                 sim._timing_violation(1)
                 ea = 0x4000
-            out.append(pending)
+            append(pending)
             if 0x0200 <= din < 0x1800:  # a read of an output register, inlined (it is the hot path)
                 i = din >> 9
                 bit = 1 << i
@@ -235,6 +241,8 @@ class SimulatedSpiBus:
                     nd = 0 if nd_all else nd & ~bit
                 else:
                     pending = outw[i] | ea
+            elif 0 <= din < 0x4000 and _PLAIN_READ[din >> 9]:  # a plain register read (as `_frame`)
+                pending = regs[din >> 9]
             else:
                 sim._nd = nd
                 pending = frame(din)
@@ -355,6 +363,7 @@ class SimulatedAdis16350:
         self._slow_y: list[float] = []
         self._slow_quantized: list[float] | None = None
         self._slow_words = [0] * 5
+        self._slow_overwritten = False  # stuck words were written over the slow channels' words
         self._nd = 0
         self._status = 0
         self._pending = 0
@@ -390,10 +399,18 @@ class SimulatedAdis16350:
         """
         self._catch_up()  # updates already due use the previous truth
         r = _RAD_TO_DEG
-        self._rate_dps = [rate_rad_s[0] * r, rate_rad_s[1] * r, rate_rad_s[2] * r]
-        ig = 1.0 / GRAVITY_M_S2
-        self._force_g = [specific_force_m_s2[0] * ig, specific_force_m_s2[1] * ig,
-                         specific_force_m_s2[2] * ig]
+        r0, r1, r2 = rate_rad_s[0] * r, rate_rad_s[1] * r, rate_rad_s[2] * r
+        ig = _INV_G
+        f0, f1, f2 = specific_force_m_s2[0] * ig, specific_force_m_s2[1] * ig, specific_force_m_s2[2] * ig
+        self._rate_dps = [r0, r1, r2]
+        self._force_g = [f0, f1, f2]
+        if temperature_c is None and supply_v is None:
+            # every simulation step: `_set_clean_inputs` on the values at hand
+            gg, ag = self._gyro_gain, self._accel_gain
+            gb, ab = self._gyro_bias_dps, self._accel_bias_g
+            self._x_clean = [r0 * gg + gb[0], r1 * gg + gb[1], r2 * gg + gb[2],
+                             f0 * ag[0] + ab[0], f1 * ag[1] + ab[1], f2 * ag[2] + ab[2]]
+            return
         if temperature_c is not None and temperature_c != self.temperature_c:
             self.temperature_c = float(temperature_c)
             self._derive_inputs()
@@ -873,22 +890,27 @@ class SimulatedAdis16350:
         code = int(q + 0.5) if q >= 0.0 else -int(0.5 - q)
         out[7] = (8191 if code > 8191 else -8192 if code < -8192 else code) & 0x3FFF
         sy = self._slow_y
-        if sy is not self._slow_quantized:
-            self._slow_quantized = sy
-            for j in range(3):
-                q = (sy[j] - 25.0) * (1.0 / 0.1453)
-                code = int(q + 0.5) if q >= 0.0 else -int(0.5 - q)
-                self._slow_words[j] = (2047 if code > 2047 else -2048 if code < -2048 else code) & 0x0FFF
-            code = int(sy[3] * (1.0 / 1.8315e-3) + 0.5)
-            self._slow_words[3] = 4095 if code > 4095 else code if code > 0 else 0
-            code = int(sy[4] * (1.0 / 0.6105e-3) + 0.5)
-            self._slow_words[4] = 4095 if code > 4095 else code if code > 0 else 0
-        w = self._slow_words
-        out[8], out[9], out[10], out[1], out[11] = w[0], w[1], w[2], w[3], w[4]
+        # temperatures, supply, AUX: their words change only with their filtered inputs (or after stuck
+        # words overwrote them)
+        if sy is not self._slow_quantized or self._slow_overwritten:
+            if sy is not self._slow_quantized:
+                self._slow_quantized = sy
+                for j in range(3):
+                    q = (sy[j] - 25.0) * (1.0 / 0.1453)
+                    code = int(q + 0.5) if q >= 0.0 else -int(0.5 - q)
+                    self._slow_words[j] = (2047 if code > 2047 else -2048 if code < -2048 else code) & 0x0FFF
+                code = int(sy[3] * (1.0 / 1.8315e-3) + 0.5)
+                self._slow_words[3] = 4095 if code > 4095 else code if code > 0 else 0
+                code = int(sy[4] * (1.0 / 0.6105e-3) + 0.5)
+                self._slow_words[4] = 4095 if code > 4095 else code if code > 0 else 0
+            w = self._slow_words
+            out[8], out[9], out[10], out[1], out[11] = w[0], w[1], w[2], w[3], w[4]
+            self._slow_overwritten = False
         f = self._faults
         if f.stuck:
             for idx, word in f.stuck.items():
                 out[idx] = word
+            self._slow_overwritten = True
         # supply (bits 1:0) and over-range (bit 4) follow the condition; the rest stay latched
         self._status = (self._status & ~0x0013) | self._cond_supply | (0x0010 if over else 0) | f.status_bits
         self._nd = _OUTPUT_ND_MASK

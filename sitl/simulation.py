@@ -159,6 +159,9 @@ class _Stats(_RmsMax):
         self.m2 = 0.0
 
     def add(self, x: float) -> None:
+        if x == 0.0 and self.mean == 0.0:
+            self.n += 1  # a carrier axis at rest: exactly what the full update would leave
+            return
         _RmsMax.add(self, x)
         delta = x - self.mean
         self.mean += delta / self.n

@@ -358,16 +358,27 @@ class TiltEstimator(EstimatorBase):
 
     def _inputs(self, gyr_rad_s: Sequence[float], acc_m_s2: Sequence[float], dt_s: float,
                 ) -> tuple[float, float, float, float, float, float, bool, float] | None:
-        """Checked sample (no exception, no NaN may get into the state), or None when nothing to do."""
+        """Checked sample (no exception, no NaN may get into the state), or None when nothing to do.
+
+        One range test per vector passes a finite, unsaturated sample (the common case; NaN fails it);
+        only a gyro sample that fails it is then told apart: not finite, or saturated.
+        """
+        gsat = self._gsat
+        gyr_sat = False
         try:
             gx, gy, gz = float(gyr_rad_s[0]), float(gyr_rad_s[1]), float(gyr_rad_s[2])
-            gyr_ok = gx - gx == 0.0 and gy - gy == 0.0 and gz - gz == 0.0
+            if abs(gx) < gsat and abs(gy) < gsat and abs(gz) < gsat:
+                gyr_ok = True
+            else:
+                gyr_ok = gx - gx == 0.0 and gy - gy == 0.0 and gz - gz == 0.0
+                gyr_sat = gyr_ok
         except (TypeError, ValueError, IndexError):
             gx = gy = gz = 0.0
             gyr_ok = False
         try:
             ax, ay, az = float(acc_m_s2[0]), float(acc_m_s2[1]), float(acc_m_s2[2])
-            acc_ok = ax - ax == 0.0 and ay - ay == 0.0 and az - az == 0.0
+            asat = self._asat
+            acc_ok = abs(ax) < asat and abs(ay) < asat and abs(az) < asat  # a saturated axis: the vector is wrong
         except (TypeError, ValueError, IndexError):
             ax = ay = az = 0.0
             acc_ok = False
@@ -381,10 +392,6 @@ class TiltEstimator(EstimatorBase):
             dt = self._dt_max
             self.gaps += 1
             self._t_run = 0.0  # after a gap, re-level quickly (staged start-up again)
-        if acc_ok:
-            asat = self._asat
-            if abs(ax) >= asat or abs(ay) >= asat or abs(az) >= asat:
-                acc_ok = False  # a saturated axis: the vector is wrong
         # (free fall is not skipped: the gravity filter averages specific force as a vector, and a
         # moment of |a| = 0 belongs to that average; the gate's magnitude test rejects it otherwise)
         if not self._initialized:
@@ -401,8 +408,7 @@ class TiltEstimator(EstimatorBase):
             return None
         if dt != self._coef_dt:
             self._coefs(dt)
-        gsat = self._gsat
-        if abs(gx) >= gsat or abs(gy) >= gsat or abs(gz) >= gsat:
+        if gyr_sat:
             self.gyro_saturated_samples += 1
             self._t_run = 0.0  # the integral is wrong now: let the accelerometer re-level it
         return gx, gy, gz, ax, ay, az, acc_ok, dt
