@@ -92,14 +92,36 @@ class TwinAxis:
         self.input_mode = 1
         self.input_vel = 0.0
         self.input_torque = 0.0
-        self.enable_watchdog = False
-        self.watchdog_timeout = 0.0
+        # told when the watchdog is switched or its timeout changes (the board's next check is due then)
+        self.on_watchdog_config: Callable[[], None] | None = None
+        self._enable_watchdog = False
+        self._watchdog_timeout = 0.0
         self.last_feed_s = 0.0
         self.integrator_nm = 0.0
         self.torque_nm = 0.0
         self.pos_estimate = cfg.encoder_offset_turns
         self.vel_estimate = 0.0
         self.encoder_ready = True
+
+    @property
+    def enable_watchdog(self) -> bool:
+        return self._enable_watchdog
+
+    @enable_watchdog.setter
+    def enable_watchdog(self, on: bool) -> None:
+        self._enable_watchdog = on
+        if self.on_watchdog_config is not None:
+            self.on_watchdog_config()
+
+    @property
+    def watchdog_timeout(self) -> float:
+        return self._watchdog_timeout
+
+    @watchdog_timeout.setter
+    def watchdog_timeout(self, timeout_s: float) -> None:
+        self._watchdog_timeout = timeout_s
+        if self.on_watchdog_config is not None:
+            self.on_watchdog_config()
 
     # state machine
     def request(self, state: int) -> None:
@@ -182,13 +204,19 @@ class SimulatedOdrive:
         self.counters = {"lines": 0, "bad_checksum": 0, "unknown": 0, "replies": 0}
         self.vbus_voltage = 12.0
         self._props = self._property_tree()
-        self._now_s = 0.0
+        self._now_s = -math.inf
         # exact request lines whose handling does not depend on their bytes beyond what was parsed once
-        self._cache: dict[bytes, Callable[[], None]] = {}
+        # (``f 0*NN``, ``u 1``, ``r axis0.error*NN``): the line's handler, which executes it against the
+        # board's state as it is then and returns the number of replies it queued
+        self._cache: dict[bytes, Callable[[], int]] = {}
         self._out: list[bytes] = []  # replies of this service call, written at once
-        # ``v <axis> `` as it starts a velocity line, and the XOR of those four bytes (see `_fast_velocity`)
+        # ``v <axis> `` as it starts a velocity line, and the XOR of those four bytes (see `_parse`)
         self._v_prefix = {b"v %d " % n: n for n in range(len(self.axes))}
         self._v_prefix_ck = [_checksum(b"v %d " % n) for n in range(len(self.axes))]
+        # no watchdog can run out before this (a lower bound: feeds only move it later)
+        self._watchdog_due_s = -math.inf
+        for a in self.axes:
+            a.on_watchdog_config = self._watchdog_changed
 
     # ------------------------------------------------------------ wiring
 
@@ -235,6 +263,8 @@ class SimulatedOdrive:
         """Take what arrived and answer it, then run the watchdogs (`now_s` None: the board's clock)."""
         if now_s is None:
             now_s = self.clock.now_s()
+        if now_s < self._now_s:  # a clock set back: the feeds' times no longer bound the expiry
+            self._watchdog_due_s = -math.inf
         self._now_s = now_s
         t = self.transport
         if not t.closed:
@@ -250,18 +280,104 @@ class SimulatedOdrive:
                         except OSError:
                             pass
                         self._out.clear()
+        if now_s > self._watchdog_due_s:
+            self._run_watchdogs(now_s)
+
+    def take(self, data: bytes, host_inbox: bytearray) -> None:
+        """What the host just wrote, handled as it arrives (the in-memory USB line, `_UsbHostEnd`): as
+        `service` with `data` in the inbox, the replies appended to `host_inbox`."""
+        now_s = self.clock.now_s()
+        if now_s < self._now_s:
+            self._watchdog_due_s = -math.inf
+        self._now_s = now_s
+        if not self.silent:
+            self._parse(data)
+            out = self._out
+            if out:
+                host_inbox += out[0] if len(out) == 1 else b"".join(out)
+                out.clear()
+        if now_s > self._watchdog_due_s:
+            self._run_watchdogs(now_s)
+
+    def _watchdog_changed(self) -> None:
+        self._watchdog_due_s = -math.inf
+
+    def _run_watchdogs(self, now_s: float) -> None:
+        """Each enabled axis not fed within its timeout fails with WATCHDOG_TIMER_EXPIRED; the next check
+        is due when the earliest of them could run out (an axis that has, at every call)."""
+        due = math.inf
         for a in self.axes:
-            # (the expiry tested here first: this runs every simulation step)
-            if a.enable_watchdog and now_s - a.last_feed_s > a.watchdog_timeout:
-                a.check_watchdog(now_s)
+            if a.enable_watchdog:
+                if now_s - a.last_feed_s > a.watchdog_timeout:
+                    a.check_watchdog(now_s)
+                # a microsecond early: the test above, not this sum, decides
+                axis_due = a.last_feed_s + a.watchdog_timeout - 1e-6
+                if axis_due < due:
+                    due = axis_due
+        self._watchdog_due_s = due
 
     def _parse(self, data: bytes) -> None:
         # any of \r \n ! ends a line; an over-long line is dropped up to its end
-        pieces = data.replace(b"\r", b"\n").replace(b"!", b"\n").split(b"\n")
+        if b"\r" in data:
+            data = data.replace(b"\r", b"\n")
+        if b"!" in data:
+            data = data.replace(b"!", b"\n")
+        pieces = data.split(b"\n")
         rx = self._rx
+        if rx or not self._reading or self.garble_share:
+            self._parse_general(pieces)
+            return
+        tail = pieces.pop()
+        # every piece is a whole line: the request lines the backend sends each batch take the short
+        # ways (a line seen before, a checksummed velocity command), anything else the general parser
         cached = self._cache.get
-        garble = self.garble_share
+        v_prefix = self._v_prefix.get
+        now_s = self._now_s
+        lines = replies = 0
+        for line in pieces:
+            if not line or len(line) >= MAX_LINE_LENGTH:
+                continue
+            action = cached(line)
+            if action is not None:  # a request seen before (f, u, r lines repeat every batch)
+                lines += 1
+                replies += action()
+                continue
+            if line[:2] == b"v ":
+                # ``v <axis> <vel>*NN``, checksum good: anything else (a torque feed-forward, no checksum,
+                # odd spacing, a comment) goes the general way, which gives the same result or the error
+                n = v_prefix(line[:4])
+                star = line.find(b"*", 4)
+                if n is not None and star > 0:
+                    value_text = line[4:star]
+                    tail_ck = line[star + 1:]
+                    if tail_ck.isdigit() and int(tail_ck) == self._v_prefix_ck[n] ^ _checksum(value_text):
+                        try:
+                            value = float(value_text)  # fails on a second number or a ';' comment
+                        except ValueError:
+                            value = None
+                        if value is not None:
+                            lines += 1
+                            axis = self.axes[n]
+                            axis.control_mode = 2
+                            axis.input_vel = value
+                            axis.last_feed_s = now_s
+                            continue
+            self._process_line(line)
         counters = self.counters
+        if lines:
+            counters["lines"] += lines
+        if replies:
+            counters["replies"] += replies
+        if tail:
+            rx += tail
+            if len(rx) >= MAX_LINE_LENGTH:
+                rx.clear()
+                self._reading = False
+
+    def _parse_general(self, pieces: list[bytes]) -> None:
+        """Line by line, with a partial line pending, a dropped over-long one, or garbling."""
+        rx = self._rx
+        garble = self.garble_share
         for piece in pieces[:-1]:
             if rx:
                 rx += piece
@@ -273,53 +389,31 @@ class SimulatedOdrive:
                 if garble and self._rng.random() < garble:
                     line = self._garble(line)
                 if line:
-                    action = cached(line)
-                    if action is not None:  # a request seen before (f, u, r lines repeat every batch)
-                        counters["lines"] += 1
-                        action()
-                    elif line[:2] == b"v " and self._fast_velocity(line):
-                        pass
-                    else:
-                        self._process_line(line)
+                    self._process_line(line)
             self._reading = True
         rx += pieces[-1]
         if len(rx) >= MAX_LINE_LENGTH:
             rx.clear()
             self._reading = False
 
-    def _cached_motion(self, op: str, axis: TwinAxis, use_ck: bool) -> Callable[[], None]:
+    def _cached_motion(self, op: str, axis: TwinAxis, use_ck: bool) -> Callable[[], int]:
         if op == "f":
-            respond = self._respond_bytes
-            return lambda: respond(b"%f %f" % (axis.pos_estimate, axis.vel_estimate), use_ck)
+            out = self._out
+            if use_ck:
+                def feedback() -> int:
+                    body = b"%f %f" % (axis.pos_estimate, axis.vel_estimate)
+                    out.append(b"%s*%d\r\n" % (body, _checksum(body)))
+                    return 1
+            else:
+                def feedback() -> int:
+                    out.append(b"%f %f\r\n" % (axis.pos_estimate, axis.vel_estimate))
+                    return 1
+            return feedback
 
-        def feed() -> None:
+        def feed() -> int:
             axis.last_feed_s = self._now_s
+            return 0
         return feed
-
-    def _fast_velocity(self, line: bytes) -> bool:
-        """``v <axis> <vel>*NN`` with a good checksum, handled without the general parser (it comes
-        twice per command batch); anything else (a torque feed-forward, no checksum, odd spacing, a
-        comment) goes the general way, which gives the same result or the error reply."""
-        n = self._v_prefix.get(line[:4])
-        if n is None:
-            return False
-        star = line.find(b"*", 4)
-        if star < 0:
-            return False
-        value_text = line[4:star]
-        tail = line[star + 1:]
-        if not tail.isdigit() or int(tail) != self._v_prefix_ck[n] ^ _checksum(value_text):
-            return False
-        try:
-            value = float(value_text)  # fails on a second number (feed-forward) or a ';' comment
-        except ValueError:
-            return False
-        self.counters["lines"] += 1
-        axis = self.axes[n]
-        axis.control_mode = 2
-        axis.input_vel = value
-        axis.last_feed_s = self._now_s
-        return True
 
     def _respond(self, text: str, with_checksum: bool) -> None:
         self._respond_bytes(text.encode("ascii"), with_checksum)
@@ -483,9 +577,14 @@ class SimulatedOdrive:
             return _fmt_float(value).encode("ascii")
         return str(value).encode("ascii")
 
-    def _cached_read(self, getter: Callable[[], Any], use_ck: bool) -> Callable[[], None]:
-        respond, text = self._respond_bytes, self._value_text
-        return lambda: respond(text(getter()), use_ck)
+    def _cached_read(self, getter: Callable[[], Any], use_ck: bool) -> Callable[[], int]:
+        out, text = self._out, self._value_text
+
+        def read() -> int:
+            body = text(getter())
+            out.append(b"%s*%d\r\n" % (body, _checksum(body)) if use_ck else body + b"\r\n")
+            return 1
+        return read
 
     def _property(self, parts: list[str], use_ck: bool) -> Any:
         """The (getter, setter) of the property an `r` / `w` line names, or None after the error reply."""
@@ -518,9 +617,14 @@ class _UsbHostEnd(MemoryTransport):
     board: SimulatedOdrive | None = None
 
     def write(self, data: bytes) -> None:
-        super().write(data)
-        if self.board is not None:
-            self.board.service()
+        peer, board = self.peer, self.board
+        if self.closed or board is None or peer is None or peer.closed or peer.inbox:
+            # the pipe's own way (a closed end, bytes put in the board's inbox some other way)
+            super().write(data)
+            if board is not None:
+                board.service()
+            return
+        board.take(data, self.inbox)  # the same, without the bytes' stop in the board's inbox
 
 
 def odrive_on_pipe(seed: int = 0, clock: Any = None, **kwargs: Any) -> tuple[SimulatedOdrive, MemoryTransport]:

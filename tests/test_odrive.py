@@ -101,6 +101,64 @@ def test_closed_loop_is_refused_when_not_calibrated():
     assert talk(board, b"w axis0.requested_state 8\nr axis0.current_state\nr axis0.error\n") == b"1\r\n1\r\n"
 
 
+def _board_state(board: object) -> list[tuple[object, ...]]:
+    return [(a.input_vel, a.input_torque, a.control_mode, a.last_feed_s, a.current_state, a.error)
+            for a in board.axes]  # type: ignore[attr-defined]
+
+
+def test_the_board_answers_the_same_to_a_chunk_whole_or_byte_by_byte():
+    # the lines a batch repeats take short ways through the board's parser: they must end where the
+    # general parser (which a line split across reads goes through) does, for good and bad lines alike
+    lines = [encode_line("v 0 0.12500", True), encode_line("v 1 -0.25000", True), encode_line("f 0", True),
+             encode_line("f 1", True), encode_line("r axis1.error", True), encode_line("u 1", True),
+             encode_line("v 0 0.5 0.01", True), b"v 1 0.3\n", b"v 0 0.1 ; note\n", encode_line("v 0 x", True),
+             b"v 1 0.75000*1\n", encode_line("v 3 0.1", True), b"f 1\n", encode_line("r vbus_voltage", True)]
+    whole, _ = odrive_on_pipe()
+    split, _ = odrive_on_pipe()
+    for board in (whole, split):
+        board.axes[0].pos_estimate, board.axes[1].vel_estimate = 0.3125, -0.046875
+        board.axes[1].error = 0x800
+    t = 1.0
+    for _ in range(2):  # twice: the second time the repeated lines are known
+        for line in [b"".join(lines), *lines]:  # all at once, then one by one (each at its own time)
+            t += 0.01
+            replies = talk(whole, line, t)
+            assert replies == b"".join(talk(split, line[i:i + 1], t) for i in range(len(line)))
+            assert _board_state(whole) == _board_state(split) and whole.counters == split.counters
+    assert whole.counters["bad_checksum"] == 4  # one bad line, sent 2 x 2 times
+    assert talk(whole, lines[-3]) == b"invalid motor 3*%d\r\n" % checksum(b"invalid motor 3")
+
+
+def test_a_watchdog_switched_on_later_runs_out_on_time():
+    board, _ = odrive_on_pipe()
+    board.service(5.0)  # no watchdog enabled: none can run out
+    talk(board, b"w axis0.config.watchdog_timeout 0.05\nw axis0.config.enable_watchdog 1\nu 0\n", 10.0)
+    board.service(10.04)
+    assert board.axes[0].error == 0
+    board.service(10.06)
+    assert board.axes[0].error == AxisError.WATCHDOG_TIMER_EXPIRED and board.axes[0].current_state == IDLE
+    axis = board.axes[1]  # set directly, not through the line: the board's next check is due at once
+    axis.watchdog_timeout, axis.enable_watchdog = 0.01, True
+    board.service(10.061)
+    assert axis.error == AxisError.WATCHDOG_TIMER_EXPIRED
+
+
+def test_the_backend_reads_a_batch_the_same_whole_or_split_across_reads():
+    replies = b"".join(b"%s*%d\r\n" % (body, checksum(body)) for body in (b"0.250000 -0.125000", b"-0.500000 0.062500"))
+    replies += b"0*48\r\n"
+    seen = []
+    for cut in (None, 9, 30):
+        rig = Rig()
+        rig.run(DRIVE, 0.5)
+        now = rig.clock.now_s()
+        for part in ((replies,) if cut is None else (replies[:cut], replies[cut:])):
+            rig.line.inbox += part
+            rig.out._receive(now)
+        seen.append((rig.out.joint_angles_rad(), rig.out.joint_rates_rad_s(), dict(rig.out.counters)))
+    assert seen[0] == seen[1] == seen[2]
+    assert seen[0][0] == pytest.approx((0.25 * 2 * math.pi, -0.5 * 2 * math.pi))
+
+
 # ---------------------------------------------------------------- start-up, feedback, states
 
 

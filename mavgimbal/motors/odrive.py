@@ -42,10 +42,9 @@ from __future__ import annotations
 
 import collections
 import enum
-import functools
 import logging
 import math
-from collections.abc import Generator
+from collections.abc import Generator, Sequence
 from dataclasses import dataclass
 from functools import reduce
 from operator import xor
@@ -151,12 +150,11 @@ def failure_flags_of(axis_error: int, motor_error: int = 0, encoder_error: int =
 # ---------------------------------------------------------------- line codec
 
 
-@functools.lru_cache(maxsize=256)
 def checksum(body: bytes) -> int:
     """XOR of the bytes before the '*' (ODrive ASCII protocol: a GCode-compatible checksum).
 
-    Memoised (a pure function of the bytes): much of what the backend sums repeats on the line — the
-    error poll's reply ``0``, the feedback of joints at rest, a velocity that holds, the start-up lines."""
+    Not memoised: what the backend sums each batch (the velocity values, the feedback replies) changes
+    with every batch while the joints move, and a memo that misses costs more than the sum."""
     return reduce(xor, body, 0)
 
 
@@ -177,6 +175,9 @@ def decode_reply(line: bytes, with_checksum: bool) -> str | None:
         return None
     return line[:star].decode("ascii", "replace")
 
+
+_FEEDBACK_START = b"-0123456789"  # how a number starts (every reply but the error texts)
+_NO_ERROR_REPLY = b"0*48"  # ``0`` (an axis error of none) with its checksum, ord("0")
 
 ERROR_REPLIES = ("invalid command format", "invalid motor", "invalid property", "not implemented",
                  "unknown command")
@@ -487,6 +488,8 @@ class OdriveOutput:
             rx += data
             data = bytes(rx)
             rx.clear()
+        elif self._ck and self.phase is Phase.RUNNING and not self._batch and self._whole_batch(data, now):
+            return True
         lines = data.split(b"\n")
         tail = lines.pop()
         if tail:
@@ -494,28 +497,64 @@ class OdriveOutput:
                 tail = b""
             rx += tail
         ck = self._ck
+        counters = self.counters
         for raw in lines:
-            if raw.endswith(b"\r"):
+            if raw[-1:] == b"\r":
                 raw = raw[:-1]
             if not raw:
                 continue
-            text = None
             if ck:  # decode_reply, inlined: three lines per batch
                 star = raw.rfind(b"*")
-                if star >= 0:
-                    tail = raw[star + 1:]
-                    body = raw[:star]
-                    if tail.isdigit() and int(tail) == checksum(body):
-                        text = body.decode("ascii", "replace")
+                tail = raw[star + 1:]
+                body = raw[:star]
+                if star < 0 or not tail.isdigit() or int(tail) != checksum(body):
+                    counters["bad_checksum"] += 1
+                    body = b"\x00"  # a reply that is there but unreadable: it still closes its request
             else:
-                text = raw.decode("ascii", "replace")
-            if text is None:
-                self.counters["bad_checksum"] += 1
-                text = "\x00"  # a reply that is there but unreadable: it still closes its request
+                body = raw
             self._last_reply_s = now
-            self._on_line(text, now)
+            if self.phase is Phase.RUNNING:
+                batch = self._batch
+                if b" " in body and body[:1] in _FEEDBACK_START:
+                    # a feedback line (``<pos> <vel>``; no error reply starts with a sign or digit)
+                    batch.append(body)
+                    if len(batch) > 2:
+                        del batch[0]
+                        counters["desync"] += 1
+                    continue
+                if body == b"0" and len(batch) == 2:
+                    # the error poll's reply, no error: it closes a whole batch (as `_on_line` does)
+                    if self._outstanding > 0:
+                        self._outstanding -= 1
+                    self._batch = []
+                    self._take_feedback(batch, self._batch_sent_s())
+                    counters["batches"] += 1
+                    continue
+            self._on_line(body.decode("ascii", "replace"), now)
             if self.phase is Phase.LOST:
                 return True
+        return True
+
+    def _whole_batch(self, data: bytes, now: float) -> bool:
+        """The replies to one batch, exactly as a board without errors sends them (``<pos> <vel>*NN``
+        twice, then ``0*48``, each ending ``\\r\\n``), taken in one go with the checksums verified: the
+        same as the line-by-line path does with them. False (nothing taken) for anything else."""
+        if data.count(b"\n") != 3:
+            return False
+        parts = data.split(b"\r\n")
+        if len(parts) != 4 or parts[3] or parts[2] != _NO_ERROR_REPLY:
+            return False
+        a, star_a, ck_a = parts[0].rpartition(b"*")
+        b, star_b, ck_b = parts[1].rpartition(b"*")
+        if not (star_a and star_b and ck_a.isdigit() and ck_b.isdigit() and b" " in a and b" " in b
+                and a[:1] in _FEEDBACK_START and b[:1] in _FEEDBACK_START
+                and int(ck_a) == checksum(a) and int(ck_b) == checksum(b)):
+            return False
+        self._last_reply_s = now
+        if self._outstanding > 0:
+            self._outstanding -= 1
+        self._take_feedback((a, b), self._batch_sent_s())
+        self.counters["batches"] += 1
         return True
 
     def _on_line(self, text: str, now: float) -> None:
@@ -580,8 +619,23 @@ class OdriveOutput:
         """When the oldest open batch went out (its replies describe that moment)."""
         return self._sent_s.popleft() if self._sent_s else self.clock.now_s()
 
-    def _take_feedback(self, batch: list[str], t_s: float) -> None:
+    def _take_feedback(self, batch: Sequence[bytes] | Sequence[str], t_s: float) -> None:
+        """The two ``<pos> <vel>`` replies of a batch (bytes from the running path, text otherwise)."""
         self._feedback_t_s = t_s
+        a, b = batch
+        pa, pb = a.split(), b.split()
+        if len(pa) == 2 and len(pb) == 2:  # the usual case, in one go
+            try:
+                p0, v0, p1, v1 = float(pa[0]), float(pa[1]), float(pb[0]), float(pb[1])
+            except ValueError:
+                pass
+            else:
+                isfinite = math.isfinite
+                if isfinite(p0) and isfinite(v0):
+                    self._pos_turns[0], self._vel_turns[0] = p0, v0
+                if isfinite(p1) and isfinite(v1):
+                    self._pos_turns[1], self._vel_turns[1] = p1, v1
+                return
         for i, line in enumerate(batch):
             parts = line.split()
             if len(parts) != 2:
