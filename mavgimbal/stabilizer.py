@@ -82,6 +82,8 @@ _EXTRAPOLATE_S = 0.05  # the carrier's rates and heading are extrapolated over a
 _BLEND_TAU_S = 0.04
 _BLEND_AGREE_M_S2 = 0.05 * GRAVITY_M_S2
 _GAP_S = 10.0 * SAMPLE_PERIOD_S  # a longer interval between samples is a gap in the data, not a period
+# enum members read every cycle, as module constants (through the class, a descriptor call in CPython 3.11)
+_EARTH, _DRIVE = YawFrame.EARTH, MotorState.DRIVE
 
 # The control gains, one set per axis (the axes carry different inertia; `mavgimbal tune` sets each on
 # its own identified plant): (key after the axis prefix, default, doc, max). The defaults are the ODrive's
@@ -236,6 +238,8 @@ class Stabilizer:
         self._carrier_jerk = (0.0, 0.0, 0.0)
         self._carrier_rate_dot_ok = False
         self._half_interval_s = 0.0
+        self._carrier_d0 = (0.0, 0.0, 0.0)  # the rates' derivative at the message time (below)
+        self._recent_horizon_s = _EXTRAPOLATE_S  # rates older than this are not recent
         self._rates_recent = False  # the rates are recent enough for the lever-arm correction
         self._acc_short: tuple[float, float, float] = (0.0, 0.0, -GRAVITY_M_S2)  # accelerometer, 40 ms low-pass
         self._k_short = SAMPLE_PERIOD_S / _BLEND_TAU_S
@@ -342,6 +346,11 @@ class Stabilizer:
                     self._half_interval_s = 0.0
                 self._carrier_rates = n
                 self._rates_t = carrier.t_s
+                # per message: ω̇ at the message time is the mid-interval difference moved forward by half
+                # an interval; the lever-arm correction's horizon (below)
+                d, j, h = self._carrier_mid_rate_dot, self._carrier_jerk, self._half_interval_s
+                self._carrier_d0 = (d[0] + j[0] * h, d[1] + j[1] * h, d[2] + j[2] * h)
+                self._recent_horizon_s = max(_EXTRAPOLATE_S, 3.0 * h)
         self.fresh = True
         age = now_s - carrier.t_s
         if age < 0.0:
@@ -355,17 +364,15 @@ class Stabilizer:
         # extrapolation horizon (or one and a half message intervals, for a slow stream) it would hold a
         # past value, a constant error that the estimator's low-pass keeps, while the sway's own
         # acceleration, left in, averages out
-        self._rates_recent = now_s - carrier.t_s <= max(_EXTRAPOLATE_S, 3.0 * self._half_interval_s)
+        self._rates_recent = now_s - carrier.t_s <= self._recent_horizon_s
         age = now_s - (self._rates_t if self._rates_t is not None else carrier.t_s)
         if age < 0.0:
             age = 0.0
         elif age > _EXTRAPOLATE_S:
             age = _EXTRAPOLATE_S
-        # second-order extrapolation to now: ω(now) = ω + ω̇·age + ½·jerk·age², where ω̇ at the message
-        # time is the mid-interval difference moved forward by half an interval
-        r, d, j = self._carrier_rates, self._carrier_mid_rate_dot, self._carrier_jerk
-        h = self._half_interval_s
-        d0 = (d[0] + j[0] * h, d[1] + j[1] * h, d[2] + j[2] * h)
+        # second-order extrapolation to now: ω(now) = ω + ω̇·age + ½·jerk·age², with ω̇ at the message
+        # time (`_carrier_d0`)
+        r, d0, j = self._carrier_rates, self._carrier_d0, self._carrier_jerk
         self._carrier_rate_dot = (d0[0] + j[0] * age, d0[1] + j[1] * age, d0[2] + j[2] * age)
         a2 = 0.5 * age * age
         return (r[0] + d0[0] * age + j[0] * a2, r[1] + d0[1] * age + j[1] * a2, r[2] + d0[2] * age + j[2] * a2)
@@ -386,7 +393,7 @@ class Stabilizer:
         heading = self.heading_rad
         acc = sample.accel_m_s2
         jp0, jy0 = joints_rad if joints_rad is not None else self.joints_rad
-        trig: tuple[float, ...] | None = None  # (pitch, yaw, cos/sin pitch, cos/sin yaw) of the joints
+        lever_done = False  # the lever arm's acceleration was removed (then cp_.. are the joints' trig)
         if carrier_rates is not None and self._lever is not None and self._rates_recent:
             # the IMU sits away from the carrier's rotation centre: remove α×r + ω×(ω×r) (carrier axes,
             # rotated into the pitch frame) so the accelerometer sees gravity, not the carrier's rotation
@@ -399,7 +406,7 @@ class Stabilizer:
             vz = a0 * ry - a1 * rx + w0 * c1 - w1 * c0
             cy_, sy_ = math.cos(jy0), math.sin(jy0)
             cp_, sp_ = math.cos(jp0), math.sin(jp0)
-            trig = (jp0, jy0, cp_, sp_, cy_, sy_)
+            lever_done = True
             hx, hy = cy_ * vx + sy_ * vy, -sy_ * vx + cy_ * vy
             acc = (acc[0] - (cp_ * hx - sp_ * vz), acc[1] - hy, acc[2] - (sp_ * hx + cp_ * vz))
         w_ref = self._vehicle_tilt_weight
@@ -443,7 +450,7 @@ class Stabilizer:
         else:
             self._acc_short = acc
         est = self.attitude
-        if trig is None and self._lever is not None:
+        if not lever_done and self._lever is not None:
             est.motion_uncompensated()  # no recent carrier rates: the lever arm's acceleration stays in `acc`
         est.update(sample.gyro_rad_s, acc, dt)
         roll, pitch = est.roll_rad, est.pitch_rad
@@ -465,8 +472,8 @@ class Stabilizer:
                     self.camera_yaw_earth_rad = wrap_pi(heading + jy)
                 jy, jp = kinematics.joints_for_line_of_sight(self._carrier_m, pitch, self.camera_yaw_earth_rad)
         self.joints_rad = (jp, jy)
-        if trig is not None and trig[0] == jp and trig[1] == jy:
-            cjp, sjp, cjy, sjy = trig[2], trig[3], trig[4], trig[5]
+        if lever_done and jp0 == jp and jy0 == jy:
+            cjp, sjp, cjy, sjy = cp_, sp_, cy_, sy_
         else:
             cjp, sjp, cjy, sjy = math.cos(jp), math.sin(jp), math.cos(jy), math.sin(jy)
 
@@ -509,7 +516,7 @@ class Stabilizer:
         # references read from the shaper's reference values (attributes: no property call per cycle)
         ref_p, ref_yaw = sh.pitch_ref, sh.yaw_ref
         pitch_rate_ref = ref_p.rate_rad_s + self._ka_p * (ref_p.angle_rad - pitch)
-        if sh.yaw_frame is YawFrame.EARTH:
+        if sh.yaw_frame is _EARTH:
             yaw_rate_ref = ref_yaw.rate_rad_s + self._ka_y * wrap_pi(ref_yaw.angle_rad - self.camera_yaw_earth_rad)
         else:
             # follow: the vehicle's own yaw rate (when known) plus the shaped motion relative to it
@@ -563,7 +570,7 @@ class Stabilizer:
         self.at_yaw_limit = sh.at_yaw_limit or push_y
         if joints_rad is None:
             self._joint_yaw_est += cmd_y * dtc
-        self._cmd = MotorCommand(MotorState.DRIVE, cmd_p, cmd_y)
+        self._cmd = MotorCommand(_DRIVE, cmd_p, cmd_y)
         return self._cmd
 
     def _retract(self, jp: float, jy: float) -> MotorCommand:
