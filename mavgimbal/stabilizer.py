@@ -427,10 +427,8 @@ class Stabilizer:
                 w0, w1, w2 = 0.5 * (w0 + r0[0]), 0.5 * (w1 + r0[1]), 0.5 * (w2 + r0[2])
                 gx, gy, gz = (gx - (w1 * gz - w2 * gy) * age, gy - (w2 * gx - w0 * gz) * age,
                               gz - (w0 * gy - w1 * gx) * age)
-            if trig is None:
+            if not lever_done:
                 cy_, sy_, cp_, sp_ = math.cos(jy0), math.sin(jy0), math.cos(jp0), math.sin(jp0)
-            else:
-                cp_, sp_, cy_, sy_ = trig[2], trig[3], trig[4], trig[5]
             hx, hy = cy_ * gx + sy_ * gy, -sy_ * gx + cy_ * gy
             g = -GRAVITY_M_S2
             fx, fy, fz = g * (cp_ * hx - sp_ * gz), g * hy, g * (sp_ * hx + cp_ * gz)
