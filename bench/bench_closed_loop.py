@@ -22,6 +22,7 @@ RMS <= 1°, below gyro-only on every seed.
     python bench/bench_closed_loop.py [--scenario NAME] [--duration S] [--repeat N] [--motors wire|ideal|both]
                                       [--against REV]
     python bench/bench_closed_loop.py --estimators [--seeds 1 ... 10] [--only NAME ...] [--jobs 2]
+                                      [--vehicle-tilt-weight W]
 """
 
 from __future__ import annotations
@@ -44,8 +45,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mavgimbal.config import default_config  # noqa: E402
+from mavgimbal.config import check, default_config  # noqa: E402
 from mavgimbal.estimation import DEFAULT, ESTIMATORS  # noqa: E402
+from mavgimbal.schema import ConfigError  # noqa: E402
 from sitl.experiments import EXPERIMENTS  # noqa: E402
 from sitl.simulation import SAMPLE_PERIOD_S, SimOptions, Simulation  # noqa: E402
 
@@ -149,17 +151,21 @@ def speed(args: argparse.Namespace) -> None:
                   f"({wall_speed['current', kind] / wall_speed[ref]:.3f})")
 
 
-def closed_loop_job(job: tuple[str, str, int, float] | tuple[str, str, int, float, dict[str, Any]],
+def closed_loop_job(job: tuple[str, str, int, float] | tuple[str, str, int, float, dict[str, Any]]
+                    | tuple[str, str, int, float, dict[str, Any], dict[str, Any]],
                     ) -> tuple[str, str, int, float, float, float]:
     """(estimator, scenario, seed, LOS pitch RMS, LOS pitch peak, speed-up) of one closed-loop run.
 
-    An optional fifth element overrides keys of the estimator's config section.
+    An optional fifth element overrides keys of the estimator's config section, a sixth keys of the
+    stabilizer's.
     """
     est, scenario, seed, duration_s = job[:4]
     cfg = default_config()
     cfg["stabilizer"]["estimator"] = est
     if len(job) > 4:
         cfg["estimator"][est].update(job[4])  # type: ignore[misc]
+    if len(job) > 5:
+        cfg["stabilizer"].update(job[5])  # type: ignore[misc]
     if scenario.startswith("sway-"):
         opts = SimOptions(scenario="sway", sways=[SWAY], duration_s=duration_s, seed=seed, config=cfg)
     else:
@@ -173,10 +179,12 @@ def estimators(args: argparse.Namespace) -> int:
     names = args.only or list(ESTIMATORS)
     if "gyro" not in names:
         names = ["gyro", *names]
-    jobs = [(n, sc, seed, args.duration) for n in names for sc in args.scenarios for seed in args.seeds]
+    stab = {} if args.vehicle_tilt_weight is None else {"vehicle_tilt_weight": args.vehicle_tilt_weight}
+    jobs = [(n, sc, seed, args.duration, {}, stab) for n in names for sc in args.scenarios for seed in args.seeds]
     t0 = time.time()
     print(f"{len(names)} estimators x {len(args.scenarios)} scenarios x {len(args.seeds)} seeds, "
-          f"{args.duration:.0f} s each ...", file=sys.stderr, flush=True)
+          f"{args.duration:.0f} s each{f', vehicle_tilt_weight {args.vehicle_tilt_weight:g}' if stab else ''} ...",
+          file=sys.stderr, flush=True)
     with Pool(args.jobs) as pool:
         res = pool.map(closed_loop_job, jobs, chunksize=1)
     print(f"done in {time.time() - t0:.0f} s", file=sys.stderr)
@@ -238,8 +246,18 @@ def main() -> int:
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
     parser.add_argument("--only", nargs="+", choices=list(ESTIMATORS), help="estimators to compare")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--vehicle-tilt-weight", type=float, metavar="W",
+                        help="stabilizer.vehicle_tilt_weight for these runs (default: the config's, 0.5; 0: the "
+                             "IMU's accelerometer alone)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    if args.vehicle_tilt_weight is not None:
+        if not args.estimators:
+            parser.error("--vehicle-tilt-weight: only with --estimators")
+        try:
+            check({"stabilizer": {"vehicle_tilt_weight": args.vehicle_tilt_weight}})
+        except ConfigError as exc:
+            parser.error(str(exc))
     if args.estimators:
         return estimators(args)
     speed(args)

@@ -89,6 +89,7 @@ PARAMETER_KEYS: tuple[tuple[str, str, str], ...] = (
     ("GMB_MAX_JRATE", "stabilizer", "max_joint_rate_dps"),
     ("GMB_CTRL_DIV", "stabilizer", "control_divisor"),
     ("GMB_FF_EN", "stabilizer", "feedforward"),
+    ("GMB_VEH_TILT_W", "stabilizer", "vehicle_tilt_weight"),
     ("GMB_CAR_TMO", "link", "carrier_timeout_s"),
     ("GMB_PITCH_MIN", "stabilizer", "pitch_min_deg"),
     ("GMB_PITCH_MAX", "stabilizer", "pitch_max_deg"),

@@ -33,7 +33,7 @@ CONFIG: Section = {
                    "USB CDC or UART; encoder feedback); ardupilot-servo / px4-actuator = hobby servos on the "
                    "autopilot's outputs (MAV_CMD_DO_SET_SERVO / MAV_CMD_DO_SET_ACTUATOR; slow pointing only; "
                    "their default gains, both axes: stabilizer <axis>_angle_gain_per_s 5, <axis>_rate_p_gain 0.3, "
-                   "<axis>_rate_i_gain_per_s 10)",
+                   "<axis>_rate_i_gain_per_s 10; vehicle_tilt_weight 0, as their joint angles are the commanded ones)",
                    str, choices=BACKENDS),
     "odrive": odrive.CONFIG,
     "servo": servo.CONFIG,
