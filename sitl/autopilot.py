@@ -41,7 +41,7 @@ from sitl.peers.traffic import AutopilotTraffic, Forwarded, ForwardingEncoder
 class AttitudeError:
     """The error of the autopilot's roll and pitch estimate (module doc), per axis, in degrees."""
 
-    turn_on_deg: float = 0.1  # 1σ, drawn once per power-up
+    turn_on_deg: float = 0.1  # 1σ, drawn once, when the autopilot is made
     wander_deg: float = 0.05  # 1σ of the Gauss-Markov wander
     wander_tau_s: float = 60.0
 
@@ -129,15 +129,7 @@ class SimulatedAutopilot:
                                               msg.get_srcComponent())
 
     def reboot(self, now_s: float) -> None:
-        """Its attitude is not the truth: an autopilot's estimate of roll and pitch is off by what its
-accelerometer calibration left (the accelerometer's offset tilts its sensed vertical) and wanders as its
-sensors warm up. `AttitudeError` models that as a turn-on error per axis plus a Gauss-Markov wander
-(design choices, not measured figures: 0.1° 1σ is the tilt of about 1.7 mg of residual accelerometer
-offset; set `attitude_error=AttitudeError.none()` for the exact attitude). ATTITUDE and
-AUTOPILOT_STATE_FOR_GIMBAL_DEVICE report the same estimate; the rates are the true body rates (an
-autopilot's rates are its bias-corrected gyro, good to a few thousandths of a degree per second).
-
-Its boot clock starts again from zero (the streams keep their rates)."""
+        """Its boot clock starts again from zero (the streams keep their rates)."""
         self.boot_s = now_s
 
     def step(self, now_s: float, truth: CarrierTruth) -> None:

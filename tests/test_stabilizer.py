@@ -305,3 +305,41 @@ def test_servo_backends_default_to_the_accelerometer_alone():
     assert config.default_config()["stabilizer"]["vehicle_tilt_weight"] == 0.5
     with pytest.raises(config.ConfigError, match="stabilizer.vehicle_tilt_weight"):
         config.check({"stabilizer": {"vehicle_tilt_weight": 1.5}})
+
+
+def _reported_attitudes(seed: int, error=None, seconds: float = 3.0) -> list[tuple[float, float]]:
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from mavgimbal.link import memory_pipe
+    from sitl.autopilot import SimulatedAutopilot
+    from sitl.motion import CarrierTruth
+
+    ap_end, app_end = memory_pipe()
+    kw = {} if error is None else {"attitude_error": error}
+    ap = SimulatedAutopilot(ap_end, seed=seed, **kw)
+    level = CarrierTruth(0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    out = []
+    t = 0.0
+    while t < seconds:
+        ap.step(t, level._replace(t_s=t))
+        for msg in parser.parse_buffer(app_end.read()) or []:
+            if msg.get_type() == "ATTITUDE":
+                out.append((msg.roll, msg.pitch))
+        t += DT
+    return out
+
+
+def test_the_simulated_autopilot_reports_its_own_attitude_error_not_the_truth():
+    from sitl.autopilot import AttitudeError
+
+    att = _reported_attitudes(3)
+    assert len(att) > 100
+    roll, pitch = att[-1]
+    # a level carrier: reported off by a turn-on error (0.1° 1σ) plus a slow wander, within 6σ
+    assert 0.0 < abs(roll) < D(0.7) and 0.0 < abs(pitch) < D(0.7)
+    assert max(abs(r - roll) for r, _ in att) < D(0.05)  # the wander is slow (60 s)
+    assert _reported_attitudes(3) == att  # the run's seed decides it
+    assert _reported_attitudes(4)[-1] != att[-1]
+    assert all(a == (0.0, 0.0) for a in _reported_attitudes(3, AttitudeError.none()))
