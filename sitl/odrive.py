@@ -350,7 +350,7 @@ class SimulatedOdrive:
                 if n is not None and star > 0:
                     value_text = line[4:star]
                     tail_ck = line[star + 1:]
-                    if tail_ck.isdigit() and int(tail_ck) == self._v_prefix_ck[n] ^ _checksum(value_text):
+                    if tail_ck.isdigit() and int(tail_ck) == self._v_prefix_ck[n] ^ reduce(xor, value_text, 0):
                         try:
                             value = float(value_text)  # fails on a second number or a ';' comment
                         except ValueError:
@@ -402,7 +402,7 @@ class SimulatedOdrive:
             if use_ck:
                 def feedback() -> int:
                     body = b"%f %f" % (axis.pos_estimate, axis.vel_estimate)
-                    out.append(b"%s*%d\r\n" % (body, _checksum(body)))
+                    out.append(body + b"*%d\r\n" % reduce(xor, body, 0))  # (`_checksum`, inlined)
                     return 1
             else:
                 def feedback() -> int:
@@ -582,7 +582,7 @@ class SimulatedOdrive:
 
         def read() -> int:
             body = text(getter())
-            out.append(b"%s*%d\r\n" % (body, _checksum(body)) if use_ck else body + b"\r\n")
+            out.append(body + (b"*%d\r\n" % reduce(xor, body, 0) if use_ck else b"\r\n"))  # (`_checksum`)
             return 1
         return read
 

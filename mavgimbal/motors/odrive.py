@@ -331,6 +331,9 @@ class StartupFailed(Exception):
 
 
 _RETRY_S = 0.5  # a lost line is tried again this often
+# read every control cycle: module constants, not an enum class attribute each time
+_RUNNING = Phase.RUNNING
+_OFF, _DRIVE, _NEUTRAL = MotorState.OFF, MotorState.DRIVE, MotorState.NEUTRAL
 _MAX_EXTRAPOLATION_S = 0.01  # an older report (a late reply) is not carried further
 
 
@@ -352,8 +355,13 @@ class OdriveOutput:
         # prefix of each velocity line with the XOR of its bytes, so a batch formats only the two values
         self._batch_tails = (self._feedback_lines + self._error_lines[0], self._feedback_lines + self._error_lines[1])
         self._v_prefix = tuple(b"v %d " % ax.axis for ax in (params.pitch, params.yaw))
+        self._directions = (params.pitch.direction, params.yaw.direction)
         self._v_prefix_ck = tuple(checksum(x) for x in self._v_prefix)
         self._period_s = 1.0 / params.command_rate_hz
+        self._reply_timeout_s = params.reply_timeout_s
+        # each joint's encoder direction and zero (turns), read every control cycle
+        self._joint_zero = (params.pitch.direction, params.pitch.zero_offset_turns, params.yaw.direction,
+                            params.yaw.zero_offset_turns)
         self._rx = bytearray()
         self.phase = Phase.STARTING
         self.reason = "starting"
@@ -384,25 +392,25 @@ class OdriveOutput:
     def command(self, cmd: MotorCommand) -> None:
         now = self.clock.now_s()
         self.state = cmd.state
-        if not self._started:
-            self._started = True
-            self._start(now)
-        phase = self.phase
-        if phase is Phase.RUNNING:
+        if self.phase is _RUNNING:  # (reached only after the first command started the line)
             # the line is read and written once per command period (the replies to a batch are in by
             # the next one), so the cycles in between cost nothing
             if now + 1e-6 < self._next_send_s:
                 return
-            nxt, period = self._next_send_s + self._period_s, self._period_s
+            period = self._period_s
+            nxt = self._next_send_s + period
             self._next_send_s = nxt if nxt > now - period else now - period  # (max(), without the call)
             # send, then read: what has come back by now (on USB the replies to the batch before;
             # a board that answers at once, this batch's too)
             self._send_batch(cmd, now)
-            if not self._receive(now) or self.phase is not Phase.RUNNING:
+            if not self._receive(now) or self.phase is not _RUNNING:
                 return
-            if now - self._last_reply_s > self.p.reply_timeout_s:
+            if now - self._last_reply_s > self._reply_timeout_s:
                 self._lose(now, f"no reply for {now - self._last_reply_s:.3f} s")
             return
+        if not self._started:
+            self._started = True
+            self._start(now)
         if not self._receive(now):
             return
         phase = self.phase
@@ -434,9 +442,8 @@ class OdriveOutput:
         age = self.clock.now_s() - self._feedback_t_s
         age = 0.0 if age < 0.0 else (_MAX_EXTRAPOLATION_S if age > _MAX_EXTRAPOLATION_S else age)
         vp, vy = self._vel_turns
-        a, b = self.p.pitch, self.p.yaw
-        return (a.direction * (pp + vp * age - a.zero_offset_turns) * TWO_PI,
-                b.direction * (py + vy * age - b.zero_offset_turns) * TWO_PI)
+        dp, zp, dy, zy = self._joint_zero
+        return (dp * (pp + vp * age - zp) * TWO_PI, dy * (py + vy * age - zy) * TWO_PI)
 
     def joint_rates_rad_s(self) -> tuple[float, float] | None:
         if self._pos_turns[0] is None:
@@ -445,7 +452,7 @@ class OdriveOutput:
         return (a.direction * self._vel_turns[0] * TWO_PI, b.direction * self._vel_turns[1] * TWO_PI)
 
     def driving(self) -> bool:
-        return self.phase is Phase.RUNNING and self._closed_loop
+        return self.phase is _RUNNING and self._closed_loop
 
     def failure_flags(self) -> GimbalDeviceError:
         return self.flags
@@ -488,7 +495,7 @@ class OdriveOutput:
             rx += data
             data = bytes(rx)
             rx.clear()
-        elif self._ck and self.phase is Phase.RUNNING and not self._batch and self._whole_batch(data, now):
+        elif self._ck and self.phase is _RUNNING and not self._batch and self._whole_batch(data, now):
             return True
         lines = data.split(b"\n")
         tail = lines.pop()
@@ -513,7 +520,7 @@ class OdriveOutput:
             else:
                 body = raw
             self._last_reply_s = now
-            if self.phase is Phase.RUNNING:
+            if self.phase is _RUNNING:
                 batch = self._batch
                 if b" " in body and body[:1] in _FEEDBACK_START:
                     # a feedback line (``<pos> <vel>``; no error reply starts with a sign or digit)
@@ -548,12 +555,13 @@ class OdriveOutput:
         b, star_b, ck_b = parts[1].rpartition(b"*")
         if not (star_a and star_b and ck_a.isdigit() and ck_b.isdigit() and b" " in a and b" " in b
                 and a[:1] in _FEEDBACK_START and b[:1] in _FEEDBACK_START
-                and int(ck_a) == checksum(a) and int(ck_b) == checksum(b)):
+                and int(ck_a) == reduce(xor, a, 0) and int(ck_b) == reduce(xor, b, 0)):  # (`checksum`)
             return False
         self._last_reply_s = now
         if self._outstanding > 0:
             self._outstanding -= 1
-        self._take_feedback((a, b), self._batch_sent_s())
+        sent = self._sent_s
+        self._take_feedback((a, b), sent.popleft() if sent else self.clock.now_s())  # (`_batch_sent_s`)
         self.counters["batches"] += 1
         return True
 
@@ -651,27 +659,28 @@ class OdriveOutput:
 
     def _send_batch(self, cmd: MotorCommand, now: float) -> None:
         state = cmd.state
-        if state is MotorState.OFF:
+        if state is _OFF:
             if self._closed_loop:
                 self._idle_axes()
                 self._closed_loop = False
             lines = self._feed_lines  # the watchdog counts in every axis state once enabled
         else:
-            if state is MotorState.DRIVE:
+            if state is _DRIVE:
                 wp, wy = cmd.pitch_joint_rate_rad_s, cmd.yaw_joint_rate_rad_s
-            elif state is MotorState.NEUTRAL:
+            elif state is _NEUTRAL:
                 wp, wy = self._neutral_rates()
             else:
                 wp = wy = 0.0
             if not (math.isfinite(wp) and math.isfinite(wy)):
                 wp = wy = 0.0
-            p = self.p
-            vp = b"%.5f" % (p.pitch.direction * wp / TWO_PI)  # = f"{x:.5f}", without a str to encode
-            vy = b"%.5f" % (p.yaw.direction * wy / TWO_PI)
+            dp, dy = self._directions
+            vp = b"%.5f" % (dp * wp / TWO_PI)  # = f"{x:.5f}", without a str to encode
+            vy = b"%.5f" % (dy * wy / TWO_PI)
             pp, py = self._v_prefix
             if self._ck:
                 cp, cy = self._v_prefix_ck
-                lines = b"%s%s*%d\n%s%s*%d\n" % (pp, vp, cp ^ checksum(vp), py, vy, cy ^ checksum(vy))
+                # (the checksum, inlined: called twice a batch, the function call would cost as much)
+                lines = b"%s%s*%d\n%s%s*%d\n" % (pp, vp, cp ^ reduce(xor, vp, 0), py, vy, cy ^ reduce(xor, vy, 0))
             else:
                 lines = b"%s%s\n%s%s\n" % (pp, vp, py, vy)
             if not self._closed_loop:  # back from OFF: into closed loop again (the setpoint is set first)
@@ -684,7 +693,12 @@ class OdriveOutput:
             self._outstanding += 1
             self._sent_s.append(now)
         if lines:
-            self._write(lines)
+            try:  # (`_write`, inlined)
+                self.transport.write(lines)
+            except OSError as exc:
+                self._lose(self.clock.now_s(), f"write failed: {exc}")
+                return
+            self.counters["bytes_out"] += len(lines)
 
     def _neutral_rates(self) -> tuple[float, float]:
         angles = self.joint_angles_rad() or (0.0, 0.0)
