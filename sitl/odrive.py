@@ -207,8 +207,8 @@ class SimulatedOdrive:
         self._now_s = -math.inf
         # exact request lines whose handling does not depend on their bytes beyond what was parsed once
         # (``f 0*NN``, ``u 1``, ``r axis0.error*NN``): the line's handler, which executes it against the
-        # board's state as it is then and returns the number of replies it queued
-        self._cache: dict[bytes, Callable[[], int]] = {}
+        # board's state as it is then
+        self._cache: dict[bytes, Callable[[], None]] = {}
         self._out: list[bytes] = []  # replies of this service call, written at once
         # ``v <axis> `` as it starts a velocity line, and the XOR of those four bytes (see `_parse`)
         self._v_prefix = {b"v %d " % n: n for n in range(len(self.axes))}
@@ -274,12 +274,14 @@ class SimulatedOdrive:
                 data.clear()
                 if not self.silent:
                     self._parse(chunk)
-                    if self._out:
+                    out = self._out
+                    if out:
+                        self.counters["replies"] += len(out)
                         try:
-                            t.write(b"".join(self._out))
+                            t.write(b"".join(out))
                         except OSError:
                             pass
-                        self._out.clear()
+                        out.clear()
         if now_s > self._watchdog_due_s:
             self._run_watchdogs(now_s)
 
@@ -294,6 +296,7 @@ class SimulatedOdrive:
             self._parse(data)
             out = self._out
             if out:
+                self.counters["replies"] += len(out)
                 host_inbox += out[0] if len(out) == 1 else b"".join(out)
                 out.clear()
         if now_s > self._watchdog_due_s:
@@ -323,56 +326,45 @@ class SimulatedOdrive:
         if b"!" in data:
             data = data.replace(b"!", b"\n")
         pieces = data.split(b"\n")
-        rx = self._rx
-        if rx or not self._reading or self.garble_share:
+        tail = pieces.pop()
+        if (tail or self._rx or not self._reading or self.garble_share or len(data) >= MAX_LINE_LENGTH
+                or b"" in pieces):
+            pieces.append(tail)
             self._parse_general(pieces)
             return
-        tail = pieces.pop()
-        # every piece is a whole line: the request lines the backend sends each batch take the short
-        # ways (a line seen before, a checksummed velocity command), anything else the general parser
+        # whole lines only, none empty or over-long: the request lines the backend sends each batch take
+        # the short ways (a line seen before, a checksummed velocity command), anything else the general
+        # parser
         cached = self._cache.get
         v_prefix = self._v_prefix.get
         now_s = self._now_s
-        lines = replies = 0
+        general = 0
         for line in pieces:
-            if not line or len(line) >= MAX_LINE_LENGTH:
-                continue
             action = cached(line)
             if action is not None:  # a request seen before (f, u, r lines repeat every batch)
-                lines += 1
-                replies += action()
+                action()
                 continue
-            if line[:2] == b"v ":
+            n = v_prefix(line[:4])
+            if n is not None:
                 # ``v <axis> <vel>*NN``, checksum good: anything else (a torque feed-forward, no checksum,
                 # odd spacing, a comment) goes the general way, which gives the same result or the error
-                n = v_prefix(line[:4])
                 star = line.find(b"*", 4)
-                if n is not None and star > 0:
-                    value_text = line[4:star]
-                    tail_ck = line[star + 1:]
-                    if tail_ck.isdigit() and int(tail_ck) == self._v_prefix_ck[n] ^ reduce(xor, value_text, 0):
-                        try:
-                            value = float(value_text)  # fails on a second number or a ';' comment
-                        except ValueError:
-                            value = None
-                        if value is not None:
-                            lines += 1
-                            axis = self.axes[n]
-                            axis.control_mode = 2
-                            axis.input_vel = value
-                            axis.last_feed_s = now_s
-                            continue
-            self._process_line(line)
-        counters = self.counters
-        if lines:
-            counters["lines"] += lines
-        if replies:
-            counters["replies"] += replies
-        if tail:
-            rx += tail
-            if len(rx) >= MAX_LINE_LENGTH:
-                rx.clear()
-                self._reading = False
+                value_text = line[4:star]
+                ck_text = line[star + 1:]
+                if star > 0 and ck_text.isdigit() and int(ck_text) == self._v_prefix_ck[n] ^ reduce(xor, value_text, 0):
+                    try:
+                        value = float(value_text)  # fails on a second number or a ';' comment
+                    except ValueError:
+                        pass
+                    else:
+                        axis = self.axes[n]
+                        axis.control_mode = 2
+                        axis.input_vel = value
+                        axis.last_feed_s = now_s
+                        continue
+            general += 1
+            self._process_line(line)  # (which counts its line)
+        self.counters["lines"] += len(pieces) - general
 
     def _parse_general(self, pieces: list[bytes]) -> None:
         """Line by line, with a partial line pending, a dropped over-long one, or garbling."""
@@ -396,23 +388,20 @@ class SimulatedOdrive:
             rx.clear()
             self._reading = False
 
-    def _cached_motion(self, op: str, axis: TwinAxis, use_ck: bool) -> Callable[[], int]:
+    def _cached_motion(self, op: str, axis: TwinAxis, use_ck: bool) -> Callable[[], None]:
         if op == "f":
             out = self._out
             if use_ck:
-                def feedback() -> int:
+                def feedback() -> None:
                     body = b"%f %f" % (axis.pos_estimate, axis.vel_estimate)
                     out.append(body + b"*%d\r\n" % reduce(xor, body, 0))  # (`_checksum`, inlined)
-                    return 1
             else:
-                def feedback() -> int:
+                def feedback() -> None:
                     out.append(b"%f %f\r\n" % (axis.pos_estimate, axis.vel_estimate))
-                    return 1
             return feedback
 
-        def feed() -> int:
+        def feed() -> None:
             axis.last_feed_s = self._now_s
-            return 0
         return feed
 
     def _respond(self, text: str, with_checksum: bool) -> None:
@@ -422,8 +411,7 @@ class SimulatedOdrive:
         out = body + (b"*%d\r\n" % _checksum(body) if with_checksum else b"\r\n")
         if self.garble_share and self._rng.random() < self.garble_share:
             out = self._garble(out[:-2]) + b"\r\n"
-        self.counters["replies"] += 1
-        self._out.append(out)
+        self._out.append(out)  # (counted as the replies are written)
 
     def _process_line(self, line: bytes) -> None:
         self.counters["lines"] += 1
@@ -525,6 +513,7 @@ class SimulatedOdrive:
             def attr(obj: Any, name: str, kind: type, writable: bool = True) -> tuple[Any, Any]:
                 def get() -> Any:
                     return getattr(obj, name)
+                get.attribute = (obj, name)  # type: ignore[attr-defined]
 
                 def put(text: str) -> bool:
                     try:
@@ -577,13 +566,21 @@ class SimulatedOdrive:
             return _fmt_float(value).encode("ascii")
         return str(value).encode("ascii")
 
-    def _cached_read(self, getter: Callable[[], Any], use_ck: bool) -> Callable[[], int]:
+    def _cached_read(self, getter: Callable[[], Any], use_ck: bool) -> Callable[[], None]:
         out, text = self._out, self._value_text
+        attribute = getattr(getter, "attribute", None)
+        if attribute is not None and use_ck:  # (the error poll's ``r axisN.error``: an int, read directly)
+            obj, name = attribute
 
-        def read() -> int:
+            def read_attribute() -> None:
+                value = getattr(obj, name)
+                body = b"%d" % value if type(value) is int else text(value)  # (= `_value_text` for an int)
+                out.append(body + b"*%d\r\n" % reduce(xor, body, 0))  # (`_checksum`)
+            return read_attribute
+
+        def read() -> None:
             body = text(getter())
             out.append(body + (b"*%d\r\n" % reduce(xor, body, 0) if use_ck else b"\r\n"))  # (`_checksum`)
-            return 1
         return read
 
     def _property(self, parts: list[str], use_ck: bool) -> Any:
