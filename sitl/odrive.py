@@ -52,6 +52,7 @@ AXIS_ERROR_WATCHDOG_TIMER_EXPIRED = 0x800
 MOTOR_ERROR_CURRENT_LIMIT_VIOLATION = 0x1000
 ENCODER_ERROR_ABS_SPI_COM_FAIL = 0x80
 MAX_LINE_LENGTH = 256
+_CR, _BANG = ord("\r"), ord("!")
 FIRMWARE = (0, 5, 6)
 
 
@@ -321,9 +322,9 @@ class SimulatedOdrive:
 
     def _parse(self, data: bytes) -> None:
         # any of \r \n ! ends a line; an over-long line is dropped up to its end
-        if b"\r" in data:
+        if _CR in data:  # (bytes looked for by value: ``b"\r" in data`` would raise and clear a TypeError)
             data = data.replace(b"\r", b"\n")
-        if b"!" in data:
+        if _BANG in data:
             data = data.replace(b"!", b"\n")
         pieces = data.split(b"\n")
         tail = pieces.pop()

@@ -177,6 +177,9 @@ def decode_reply(line: bytes, with_checksum: bool) -> str | None:
 
 
 _FEEDBACK_START = b"-0123456789"  # how a number starts (every reply but the error texts)
+# A byte looked for as its value: ``b" " in line`` first tries the bytes as an integer, which raises
+# and clears a TypeError each time, many times slower than the search.
+_SPACE = ord(" ")
 _NO_ERROR_REPLY = b"0*48"  # ``0`` (an axis error of none) with its checksum, ord("0")
 
 ERROR_REPLIES = ("invalid command format", "invalid motor", "invalid property", "not implemented",
@@ -522,7 +525,7 @@ class OdriveOutput:
             self._last_reply_s = now
             if self.phase is _RUNNING:
                 batch = self._batch
-                if b" " in body and body[:1] in _FEEDBACK_START:
+                if _SPACE in body and body[0] in _FEEDBACK_START:
                     # a feedback line (``<pos> <vel>``; no error reply starts with a sign or digit)
                     batch.append(body)
                     if len(batch) > 2:
@@ -553,8 +556,8 @@ class OdriveOutput:
             return False
         a, star_a, ck_a = parts[0].rpartition(b"*")
         b, star_b, ck_b = parts[1].rpartition(b"*")
-        if not (star_a and star_b and ck_a.isdigit() and ck_b.isdigit() and b" " in a and b" " in b
-                and a[:1] in _FEEDBACK_START and b[:1] in _FEEDBACK_START
+        if not (star_a and star_b and ck_a.isdigit() and ck_b.isdigit() and _SPACE in a and _SPACE in b
+                and a[0] in _FEEDBACK_START and b[0] in _FEEDBACK_START
                 and int(ck_a) == reduce(xor, a, 0) and int(ck_b) == reduce(xor, b, 0)):  # (`checksum`)
             return False
         self._last_reply_s = now
