@@ -349,10 +349,9 @@ class SimulatedOdrive:
             if n is not None:
                 # ``v <axis> <vel>*NN``, checksum good: anything else (a torque feed-forward, no checksum,
                 # odd spacing, a comment) goes the general way, which gives the same result or the error
-                star = line.find(b"*", 4)
-                value_text = line[4:star]
-                ck_text = line[star + 1:]
-                if star > 0 and ck_text.isdigit() and int(ck_text) == self._v_prefix_ck[n] ^ reduce(xor, value_text, 0):
+                head, star, ck_text = line.partition(b"*")  # (the first '*': "v N " holds none)
+                value_text = head[4:]
+                if star and ck_text.isdigit() and int(ck_text) == self._v_prefix_ck[n] ^ reduce(xor, value_text, 0):
                     try:
                         value = float(value_text)  # fails on a second number or a ';' comment
                     except ValueError:

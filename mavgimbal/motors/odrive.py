@@ -337,6 +337,7 @@ _RETRY_S = 0.5  # a lost line is tried again this often
 # read every control cycle: module constants, not an enum class attribute each time
 _RUNNING = Phase.RUNNING
 _OFF, _DRIVE, _NEUTRAL = MotorState.OFF, MotorState.DRIVE, MotorState.NEUTRAL
+_isfinite = math.isfinite
 _MAX_EXTRAPOLATION_S = 0.01  # an older report (a late reply) is not carried further
 
 
@@ -641,7 +642,7 @@ class OdriveOutput:
             except ValueError:
                 pass
             else:
-                isfinite = math.isfinite
+                isfinite = _isfinite
                 if isfinite(p0) and isfinite(v0):
                     self._pos_turns[0], self._vel_turns[0] = p0, v0
                 if isfinite(p1) and isfinite(v1):
@@ -674,7 +675,7 @@ class OdriveOutput:
                 wp, wy = self._neutral_rates()
             else:
                 wp = wy = 0.0
-            if not (math.isfinite(wp) and math.isfinite(wy)):
+            if not (_isfinite(wp) and _isfinite(wy)):
                 wp = wy = 0.0
             dp, dy = self._directions
             vp = b"%.5f" % (dp * wp / TWO_PI)  # = f"{x:.5f}", without a str to encode
