@@ -81,6 +81,8 @@ _EXTRAPOLATE_S = 0.05  # the carrier's rates and heading are extrapolated over a
 # estimator's gate rejects (3°)
 _BLEND_TAU_S = 0.04
 _BLEND_AGREE_M_S2 = 0.05 * GRAVITY_M_S2
+_BLEND_AGREE2_M2_S4 = _BLEND_AGREE_M_S2 * _BLEND_AGREE_M_S2  # (compared with a squared norm)
+_DOWN_M_S2 = -GRAVITY_M_S2  # specific force of a level sensor at rest, along its z axis
 _GAP_S = 10.0 * SAMPLE_PERIOD_S  # a longer interval between samples is a gap in the data, not a period
 # enum members read every cycle, as module constants (through the class, a descriptor call in CPython 3.11)
 _EARTH, _DRIVE = YawFrame.EARTH, MotorState.DRIVE
@@ -417,34 +419,33 @@ class Stabilizer:
             # replaces that share of the accelerometer's noise and turn-on bias (ADIS16350: 1.85
             # mg/sqrt(Hz), 0.7 mg in-run; 1 mg tilts the vertical by 0.057°) by the autopilot's own
             # attitude error, which is independent of it; the gyro still carries everything fast
-            m = self._carrier_m
-            gx, gy, gz = m[2][0], m[2][1], m[2][2]
+            gx, gy, gz = self._carrier_m[2]
             age = now - self._carrier_t
             if age > 0.0:
                 # turned by the mean rate since the message: the message's rates and the extrapolated
-                r0 = self._carrier_rates
+                r0, r1, r2 = self._carrier_rates
                 w0, w1, w2 = carrier_rates
-                w0, w1, w2 = 0.5 * (w0 + r0[0]), 0.5 * (w1 + r0[1]), 0.5 * (w2 + r0[2])
+                w0, w1, w2 = 0.5 * (w0 + r0), 0.5 * (w1 + r1), 0.5 * (w2 + r2)
                 gx, gy, gz = (gx - (w1 * gz - w2 * gy) * age, gy - (w2 * gx - w0 * gz) * age,
                               gz - (w0 * gy - w1 * gx) * age)
             if not lever_done:
                 cy_, sy_, cp_, sp_ = math.cos(jy0), math.sin(jy0), math.cos(jp0), math.sin(jp0)
             hx, hy = cy_ * gx + sy_ * gy, -sy_ * gx + cy_ * gy
-            g = -GRAVITY_M_S2
+            g = _DOWN_M_S2
             fx, fy, fz = g * (cp_ * hx - sp_ * gz), g * hy, g * (sp_ * hx + cp_ * gz)
             # only where the accelerometer agrees with it: a reading off by more than the carrier's
             # accelerations worth rejecting goes to the estimator whole, so that its gate sees the
             # whole deviation, not a blend that hides part of it
             k = self._k_short
+            ax_, ay_, az_ = acc
             lx, ly, lz = self._acc_short
-            lx += k * (acc[0] - lx)
-            ly += k * (acc[1] - ly)
-            lz += k * (acc[2] - lz)
+            lx += k * (ax_ - lx)
+            ly += k * (ay_ - ly)
+            lz += k * (az_ - lz)
             self._acc_short = (lx, ly, lz)
             dx, dy, dz = lx - fx, ly - fy, lz - fz
-            if dx * dx + dy * dy + dz * dz < _BLEND_AGREE_M_S2 * _BLEND_AGREE_M_S2:
-                acc = (acc[0] + w_ref * (fx - acc[0]), acc[1] + w_ref * (fy - acc[1]),
-                       acc[2] + w_ref * (fz - acc[2]))
+            if dx * dx + dy * dy + dz * dz < _BLEND_AGREE2_M2_S4:
+                acc = (ax_ + w_ref * (fx - ax_), ay_ + w_ref * (fy - ay_), az_ + w_ref * (fz - az_))
         else:
             self._acc_short = acc
         est = self.attitude

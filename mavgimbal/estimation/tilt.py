@@ -168,7 +168,8 @@ class TiltEstimator(EstimatorBase):
         self._as = (0.0, 0.0, -G)  # long low-pass, qg frame: the gravity (specific force) estimate
         self._bw = (0.0, 0.0, 0.0, 0.0, -G, -G, 0.0, 0.0, 0.0, 0.0, -G, -G)  # its filter states
         self._af = (0.0, 0.0, -G)  # short low-pass, qg frame
-        self._am = (0.0, 0.0, -G)  # rest detector's long accelerometer low-pass, qg frame
+        # the rest detector's low-passes (run only with rest detection on; nothing else reads them)
+        self._am = (0.0, 0.0, -G)  # long accelerometer low-pass, qg frame
         self._gf = (0.0, 0.0, 0.0)  # short gyro low-pass, IMU frame
         self._gm = (0.0, 0.0, 0.0)  # long gyro low-pass, IMU frame
         self.bx = self.by = self.bz = 0.0
@@ -213,17 +214,21 @@ class TiltEstimator(EstimatorBase):
         out = self._out_cache = (qa, qg, q, pitch, roll)
         return out
 
+    # (the cache test is repeated in each property: they are read several times per sample)
     @property
     def quaternion(self) -> tuple[float, float, float, float]:
-        return self._outputs()[2]
+        out = self._out_cache
+        return out[2] if out[0] is self.qa and out[1] is self.qg else self._outputs()[2]
 
     @property
     def pitch_rad(self) -> float:
-        return self._outputs()[3]
+        out = self._out_cache
+        return out[3] if out[0] is self.qa and out[1] is self.qg else self._outputs()[3]
 
     @property
     def roll_rad(self) -> float:
-        return self._outputs()[4]
+        out = self._out_cache
+        return out[4] if out[0] is self.qa and out[1] is self.qg else self._outputs()[4]
 
     @property
     def bias_rad_s(self) -> tuple[float, float, float]:
@@ -344,7 +349,7 @@ class TiltEstimator(EstimatorBase):
             self.invalid_samples += 1
             return
         ex, ey, ez = self._to_inertial(ax, ay, az)
-        rest = self._detect_rest(dt)
+        rest = self._detect_rest(dt) if self._rest_on else False
         startup, k, accepted, reason = self._gate(dt, w2, rest)
         self._filter_gravity(ex, ey, ez, ax * ax + ay * ay + az * az, startup, k, accepted)
         self._correct_inclination(reason, w2)
@@ -415,12 +420,13 @@ class TiltEstimator(EstimatorBase):
 
     def _propagate(self, gx: float, gy: float, gz: float, dt: float) -> float:
         """Gyro low-passes of the rest detector and the strapdown step of ``qg``; returns |ω|²."""
-        kf = self._k_fast
-        kr = self._k_rest
-        fx, fy, fz = self._gf
-        self._gf = (fx + kf * (gx - fx), fy + kf * (gy - fy), fz + kf * (gz - fz))
-        mx, my, mz = self._gm
-        self._gm = (mx + kr * (gx - mx), my + kr * (gy - my), mz + kr * (gz - mz))
+        if self._rest_on:
+            kf = self._k_fast
+            kr = self._k_rest
+            fx, fy, fz = self._gf
+            self._gf = (fx + kf * (gx - fx), fy + kf * (gy - fy), fz + kf * (gz - fz))
+            mx, my, mz = self._gm
+            self._gm = (mx + kr * (gx - mx), my + kr * (gy - my), mz + kr * (gz - mz))
         # strapdown step with the bias-corrected rate (exact for a constant rate over dt)
         wx, wy, wz = gx - self.bx, gy - self.by, gz - self.bz
         self.rate_rad_s = (wx, wy, wz)
@@ -438,17 +444,17 @@ class TiltEstimator(EstimatorBase):
         ey = ay + qw * ty + qz * tx - qx * tz
         ez = az + qw * tz + qx * ty - qy * tx
         kf = self._k_fast
-        kr = self._k_rest
         ux, uy, uz = self._af
         self._af = (ux + kf * (ex - ux), uy + kf * (ey - uy), uz + kf * (ez - uz))
-        mx, my, mz = self._am
-        self._am = (mx + kr * (ex - mx), my + kr * (ey - my), mz + kr * (ez - mz))
+        if self._rest_on:
+            kr = self._k_rest
+            mx, my, mz = self._am
+            self._am = (mx + kr * (ex - mx), my + kr * (ey - my), mz + kr * (ez - mz))
         return ex, ey, ez
 
     def _detect_rest(self, dt: float) -> bool:
-        """Rest: short and long gyro and accelerometer low-passes agree for ``rest_min_s``."""
-        if not self._rest_on:
-            return False
+        """Rest: short and long gyro and accelerometer low-passes agree for ``rest_min_s`` (run with
+        rest detection on)."""
         fx, fy, fz = self._gf
         mx, my, mz = self._gm
         ux, uy, uz = self._af
@@ -569,8 +575,11 @@ class TiltEstimator(EstimatorBase):
             sz += k * (ez - sz)
             self._bw = (sx, sx, sy, sy, sz, sz, sx, sx, sy, sy, sz, sz)
         else:
-            if self._bw_tau != self._tau_acc or self._t_run - self._startup < self._tau_ramp:
-                tau = self._tau_of(self._t_run)
+            t_run = self._t_run
+            if self._bw_tau != self._tau_acc or t_run - self._startup < self._tau_ramp:
+                memo_t, memo_over, tau = self._tau_cache  # (the gate asked for it already, mostly)
+                if t_run != memo_t or self._ramp_over is not memo_over:
+                    tau = self._tau_of(t_run)
                 if tau != self._bw_tau:
                     self._bw_tau = tau
                     self._bw_coef = self._butter(tau, self._coef_dt)
@@ -622,7 +631,7 @@ class TiltEstimator(EstimatorBase):
         if self._kb > 0.0 and ((reason == "accepted" and w2 < self._spin2)
                                or (reason == "averaging" and w2 > self._avg_rate2)):
             dx, dy = 2.0 * cx, 2.0 * cy
-            w, x, y, z = self.quaternion
+            w, x, y, z = self._outputs()[2]
             # R^T (dx, dy, 0): rows of R^T are the columns of R
             kb = self._kb
             self.bx -= kb * ((1.0 - 2.0 * (y * y + z * z)) * dx + 2.0 * (x * y + w * z) * dy)
