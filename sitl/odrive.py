@@ -208,8 +208,8 @@ class SimulatedOdrive:
         self._now_s = -math.inf
         # exact request lines whose handling does not depend on their bytes beyond what was parsed once
         # (``f 0*NN``, ``u 1``, ``r axis0.error*NN``): the line's handler, which executes it against the
-        # board's state as it is then
-        self._cache: dict[bytes, Callable[[], None]] = {}
+        # board's state as it is then (for ``f <axis>*NN``, the axis whose feedback `_parse` formats)
+        self._cache: dict[bytes, Callable[[], None] | TwinAxis] = {}
         self._out: list[bytes] = []  # replies of this service call, written at once
         # ``v <axis> `` as it starts a velocity line, and the XOR of those four bytes (see `_parse`)
         self._v_prefix = {b"v %d " % n: n for n in range(len(self.axes))}
@@ -340,10 +340,15 @@ class SimulatedOdrive:
         v_prefix = self._v_prefix.get
         now_s = self._now_s
         general = 0
+        out = self._out
         for line in pieces:
             action = cached(line)
             if action is not None:  # a request seen before (f, u, r lines repeat every batch)
-                action()
+                if action.__class__ is TwinAxis:  # ``f <axis>*NN``: the feedback, answered here
+                    body = b"%f %f" % (action.pos_estimate, action.vel_estimate)
+                    out.append(body + b"*%d\r\n" % reduce(xor, body, 0))  # (`_checksum`, inlined)
+                else:
+                    action()
                 continue
             n = v_prefix(line[:4])
             if n is not None:
@@ -388,16 +393,14 @@ class SimulatedOdrive:
             rx.clear()
             self._reading = False
 
-    def _cached_motion(self, op: str, axis: TwinAxis, use_ck: bool) -> Callable[[], None]:
+    def _cached_motion(self, op: str, axis: TwinAxis, use_ck: bool) -> Callable[[], None] | TwinAxis:
         if op == "f":
-            out = self._out
             if use_ck:
-                def feedback() -> None:
-                    body = b"%f %f" % (axis.pos_estimate, axis.vel_estimate)
-                    out.append(body + b"*%d\r\n" % reduce(xor, body, 0))  # (`_checksum`, inlined)
-            else:
-                def feedback() -> None:
-                    out.append(b"%f %f\r\n" % (axis.pos_estimate, axis.vel_estimate))
+                return axis  # (`_parse` formats a checksummed feedback reply itself: two of them a batch)
+            out = self._out
+
+            def feedback() -> None:
+                out.append(b"%f %f\r\n" % (axis.pos_estimate, axis.vel_estimate))
             return feedback
 
         def feed() -> None:

@@ -179,7 +179,7 @@ def decode_reply(line: bytes, with_checksum: bool) -> str | None:
 _FEEDBACK_START = b"-0123456789"  # how a number starts (every reply but the error texts)
 # A byte looked for as its value: ``b" " in line`` first tries the bytes as an integer, which raises
 # and clears a TypeError each time, many times slower than the search.
-_SPACE = ord(" ")
+_SPACE, _LF = ord(" "), ord("\n")
 _NO_ERROR_REPLY = b"0*48"  # ``0`` (an axis error of none) with its checksum, ord("0")
 
 ERROR_REPLIES = ("invalid command format", "invalid motor", "invalid property", "not implemented",
@@ -550,13 +550,14 @@ class OdriveOutput:
         """The replies to one batch, exactly as a board without errors sends them (``<pos> <vel>*NN``
         twice, then ``0*48``, each ending ``\\r\\n``), taken in one go with the checksums verified: the
         same as the line-by-line path does with them. False (nothing taken) for anything else."""
-        if data.count(b"\n") != 3:
-            return False
         parts = data.split(b"\r\n")
         if len(parts) != 4 or parts[3] or parts[2] != _NO_ERROR_REPLY:
             return False
-        a, star_a, ck_a = parts[0].rpartition(b"*")
-        b, star_b, ck_b = parts[1].rpartition(b"*")
+        line_a, line_b = parts[0], parts[1]
+        if _LF in line_a or _LF in line_b:  # a line end of its own inside: more lines than three
+            return False
+        a, star_a, ck_a = line_a.rpartition(b"*")
+        b, star_b, ck_b = line_b.rpartition(b"*")
         if not (star_a and star_b and ck_a.isdigit() and ck_b.isdigit() and _SPACE in a and _SPACE in b
                 and a[0] in _FEEDBACK_START and b[0] in _FEEDBACK_START
                 and int(ck_a) == reduce(xor, a, 0) and int(ck_b) == reduce(xor, b, 0)):  # (`checksum`)
@@ -565,7 +566,22 @@ class OdriveOutput:
         if self._outstanding > 0:
             self._outstanding -= 1
         sent = self._sent_s
-        self._take_feedback((a, b), sent.popleft() if sent else self.clock.now_s())  # (`_batch_sent_s`)
+        t_s = sent.popleft() if sent else self.clock.now_s()  # (`_batch_sent_s`)
+        # `_take_feedback`'s usual case, inlined
+        pa, pb = a.split(), b.split()
+        if len(pa) == 2 and len(pb) == 2:
+            try:
+                p0, v0, p1, v1 = float(pa[0]), float(pa[1]), float(pb[0]), float(pb[1])
+            except ValueError:
+                self._take_feedback((a, b), t_s)
+            else:
+                self._feedback_t_s = t_s
+                if _isfinite(p0) and _isfinite(v0):
+                    self._pos_turns[0], self._vel_turns[0] = p0, v0
+                if _isfinite(p1) and _isfinite(v1):
+                    self._pos_turns[1], self._vel_turns[1] = p1, v1
+        else:
+            self._take_feedback((a, b), t_s)
         self.counters["batches"] += 1
         return True
 
