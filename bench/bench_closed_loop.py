@@ -11,7 +11,10 @@ had twins); ``--motors both`` runs the two alternately, so their ratio is measur
 ``--against REV`` also runs the scenario with the tree of git revision REV (exported to a temporary
 directory, removed afterwards), alternating with this tree, and prints current / REV speed ratios
 measured in this one run: a before/after comparison that does not depend on how busy the machine was
-at another time. Every run is a fresh interpreter; the clocks run around the run, not the start-up.
+at another time. ``--estimator NAME`` runs that estimator in every tree (each tree's default
+otherwise): the same algorithm on both sides separates the cost of the rest of the cycle from the cost
+of a different default estimator. Every run is a fresh interpreter; the clocks run around the run, not
+the start-up.
 
 Estimators (``--estimators``): every estimator of the registry (``--only`` to choose) in the closed loop
 on the paper's experiments 1-4 and a pitch sway (``--sway pitch:5:1``: 5° at 1 Hz) over seeds 1-10:
@@ -20,7 +23,7 @@ beats gyro-only on. Targets: experiments 3 and 4 with the default estimator, mea
 RMS <= 1°, below gyro-only on every seed.
 
     python bench/bench_closed_loop.py [--scenario NAME] [--duration S] [--repeat N] [--motors wire|ideal|both]
-                                      [--against REV]
+                                      [--against REV] [--estimator NAME]
     python bench/bench_closed_loop.py --estimators [--seeds 1 ... 10] [--only NAME ...] [--jobs 2]
                                       [--vehicle-tilt-weight W]
 """
@@ -67,6 +70,11 @@ kw = {"scenario": a["scenario"], "duration_s": a["duration"], "seed": a["seed"]}
 has_motors = "motors" in {f.name for f in dataclasses.fields(SimOptions)}
 if has_motors:
     kw["motors"] = a["motors"]
+if a["estimator"]:
+    from mavgimbal.config import default_config
+    cfg = default_config()
+    cfg["stabilizer"]["estimator"] = a["estimator"]
+    kw["config"] = cfg
 sim = Simulation(SimOptions(**kw))
 cpu0 = time.process_time()
 s = sim.run()
@@ -79,7 +87,8 @@ print(json.dumps({"simulated_s": s["simulated_s"], "wall_s": s["wall_s"], "cpu_s
 
 def run_one(tree: Path, args: argparse.Namespace, motors: str) -> dict[str, Any]:
     """One run of the scenario by the tree at `tree`, in its own interpreter."""
-    job = json.dumps({"scenario": args.scenario, "duration": args.duration, "seed": args.seed, "motors": motors})
+    job = json.dumps({"scenario": args.scenario, "duration": args.duration, "seed": args.seed, "motors": motors,
+                      "estimator": args.estimator})
     out = subprocess.run([sys.executable, "-c", _RUN_ONE, job], cwd=tree, capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": str(tree)}, check=False)
     if out.returncode != 0:
@@ -241,6 +250,9 @@ def main() -> int:
     parser.add_argument("--against", metavar="REV",
                         help="speed: also run the scenario with the tree of git revision REV (e.g. a commit before "
                              "a change), alternately with this one, and print the ratios")
+    parser.add_argument("--estimator", choices=list(ESTIMATORS), metavar="NAME",
+                        help="speed: run this estimator in every tree instead of each tree's default (the same "
+                             "algorithm on both sides of --against; a reference revision must know the name)")
     parser.add_argument("--estimators", action="store_true", help="the estimator comparison instead of speed")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(1, 11)))
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
@@ -251,6 +263,8 @@ def main() -> int:
                              "IMU's accelerometer alone)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    if args.estimator is not None and args.estimators:
+        parser.error("--estimator: only for the speed measurement (--estimators compares them all; --only)")
     if args.vehicle_tilt_weight is not None:
         if not args.estimators:
             parser.error("--vehicle-tilt-weight: only with --estimators")
