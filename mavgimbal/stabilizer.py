@@ -142,7 +142,9 @@ CONFIG: Section = {
                            "rates are fresh", list, item_kind=float, length=3),
     "vehicle_tilt_weight": Key(0.5, "share of the vertical the estimator takes from the autopilot's attitude "
                                "carried through the joint encoders instead of from the IMU's accelerometer, "
-                               "while both are fresh (0: the accelerometer alone)", float, min=0.0, max=0.95),
+                               "while the autopilot's rates are recent, the joint angles measured and the "
+                               "accelerometer within 0.05 g of it (0: the accelerometer alone; servo "
+                               "backends: 0)", float, min=0.0, max=0.95),
     **setpoints.CONFIG,
 }
 
