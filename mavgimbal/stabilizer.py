@@ -483,7 +483,8 @@ class Stabilizer:
         if heading is not None and m is not None:
             # line of sight in carrier axes (kinematics.line_of_sight_angles, inlined: every sample)
             bx, by, bz = cjy * cjp, sjy * cjp, -sjp
-            yaw_los = math.atan2(m[1][0] * bx + m[1][1] * by + m[1][2] * bz, m[0][0] * bx + m[0][1] * by + m[0][2] * bz)
+            (m00, m01, m02), (m10, m11, m12), _ = m
+            yaw_los = math.atan2(m10 * bx + m11 * by + m12 * bz, m00 * bx + m01 * by + m02 * bz)
             # the matrix is the message's; the vehicle has turned by heading-rate · age since
             yaw_earth = wrap_pi(yaw_los + heading - self._carrier_heading_msg)
             self.camera_yaw_earth_rad = yaw_earth

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
 from mavgimbal.motors import MotorCommand, MotorState
-from mavgimbal.rotations import Mat3, Vec3
+from mavgimbal.rotations import Vec3
 from mavgimbal.types import GRAVITY_M_S2, GimbalDeviceError
 from sitl.motion import CarrierTruth
 
@@ -75,7 +75,7 @@ class PlantTruth(NamedTuple):
 
     imu_rate_rad_s: Vec3  # pitch-frame inertial rate, pitch-frame axes
     imu_specific_force_m_s2: Vec3  # at the IMU, pitch-frame axes
-    r_earth_camera: Mat3  # pitch frame (camera) -> NED
+    camera_x_ned: Vec3  # the camera's optical (x) axis in NED: the first column of R_ep (camera -> NED)
 
 
 # motor states read every step, as module constants (through the class, a descriptor call in CPython 3.11)
@@ -96,36 +96,31 @@ class GimbalPlant:
         # None: the ideal driver below follows `command`; else (pitch, yaw) drivers (a simulated ODrive)
         self.drivers: tuple[JointDriver, JointDriver] | None = None
 
-    def _rate_command(self, rate_cmd: float, angle: float) -> float | None:
-        """The joint-rate target of the motor driver's velocity loop, None when it applies no torque."""
-        state = self.command.state
+    def _friction(self, rate: float) -> float:
+        p = self.p
+        # tanh keeps Coulomb friction smooth through zero so the integration does not chatter
+        return -p.viscous_friction_nm_per_rad_s * rate - p.coulomb_friction_nm * math.tanh(rate / 0.05)
+
+    def _joint_rate(self, state: MotorState, rate: float, angle: float, rate_cmd: float, inertia: float,
+                    carrier_accel: float, dt_s: float) -> float:
+        """One step of a joint's rate under the ideal driver in `state`: no torque when off, else a
+        velocity loop on the commanded rate (zero when holding, back to the neutral angle when neutral),
+        within the joint-rate limit. The loop is integrated implicitly (stable for any dt, which
+        real-time runs need when the machine stalls); at the torque limit the torque is constant."""
+        other = self._friction(rate) / inertia - carrier_accel
         if state is _OFF:
-            return None
+            return rate + dt_s * other
         p = self.p
         if state is _HOLD:
             rate_cmd = 0.0
         elif state is _NEUTRAL:
             rate_cmd = -p.neutral_gain_per_s * angle
         lim = p.max_joint_rate_rad_s
-        return lim if rate_cmd > lim else (-lim if rate_cmd < -lim else rate_cmd)
-
-    def _friction(self, rate: float) -> float:
-        p = self.p
-        # tanh keeps Coulomb friction smooth through zero so the integration does not chatter
-        return -p.viscous_friction_nm_per_rad_s * rate - p.coulomb_friction_nm * math.tanh(rate / 0.05)
-
-    def _joint_rate(self, rate: float, angle: float, rate_cmd: float, inertia: float, carrier_accel: float,
-                    dt_s: float) -> float:
-        """One step of a joint's rate. The velocity loop is integrated implicitly (stable for any dt,
-        which real-time runs need when the machine stalls); at the torque limit the torque is constant."""
-        target = self._rate_command(rate_cmd, angle)
-        other = self._friction(rate) / inertia - carrier_accel
-        if target is None:
-            return rate + dt_s * other
+        target = lim if rate_cmd > lim else (-lim if rate_cmd < -lim else rate_cmd)
         k = self._k_vel
         new_rate = (rate + dt_s * (k * target + other)) / (1.0 + dt_s * k)
         torque = inertia * k * (target - new_rate)
-        t_max = self.p.max_torque_nm
+        t_max = p.max_torque_nm
         if torque > t_max or torque < -t_max:
             new_rate = rate + dt_s * (math.copysign(t_max, torque) / inertia + other)
         return new_rate
@@ -147,9 +142,11 @@ class GimbalPlant:
             self.yaw_rate_rad_s = drivers[1].joint_rate(self.yaw_rate_rad_s, self.yaw_rad, p.yaw_inertia_kg_m2,
                                                         fy, dt_s)
         else:
-            self.pitch_rate_rad_s = self._joint_rate(self.pitch_rate_rad_s, self.pitch_rad, cmd.pitch_joint_rate_rad_s,
-                                                         p.pitch_inertia_kg_m2, c_pitch_dot, dt_s)
-            self.yaw_rate_rad_s = self._joint_rate(self.yaw_rate_rad_s, self.yaw_rad, cmd.yaw_joint_rate_rad_s,
+            state = cmd.state
+            self.pitch_rate_rad_s = self._joint_rate(state, self.pitch_rate_rad_s, self.pitch_rad,
+                                                     cmd.pitch_joint_rate_rad_s, p.pitch_inertia_kg_m2,
+                                                     c_pitch_dot, dt_s)
+            self.yaw_rate_rad_s = self._joint_rate(state, self.yaw_rate_rad_s, self.yaw_rad, cmd.yaw_joint_rate_rad_s,
                                                    p.yaw_inertia_kg_m2, az, dt_s)
         self.pitch_rad += dt_s * self.pitch_rate_rad_s
         self.yaw_rad += dt_s * self.yaw_rate_rad_s
@@ -178,8 +175,9 @@ class GimbalPlant:
         return angle, rate, False
 
     def truth(self, carrier: CarrierTruth) -> PlantTruth:
-        """The IMU's true inputs and the camera attitude (plain floats: this runs every sample)."""
-        # carrier attitude R_eb (Z-Y-X), joints R_bp = R_z(ψ) R_y(θ), camera R_ep = R_eb R_bp
+        """The IMU's true inputs and the camera's line of sight (plain floats: this runs every sample)."""
+        # carrier attitude R_eb (Z-Y-X), joints R_bp = R_z(ψ) R_y(θ), camera R_ep = R_eb R_bp (of which
+        # the line of sight, its first column, is all the simulation measures)
         cr, sr = math.cos(carrier.roll_rad), math.sin(carrier.roll_rad)
         cp, sp = math.cos(carrier.pitch_rad), math.sin(carrier.pitch_rad)
         cy, sy = math.cos(carrier.yaw_rad), math.sin(carrier.yaw_rad)
@@ -191,9 +189,8 @@ class GimbalPlant:
         b00, b01, b02 = ch * cq, -sh, ch * sq
         b10, b11, b12 = sh * cq, ch, sh * sq
         b20, b22 = -sq, cq  # (b21 = 0)
-        r_ep = ((e00 * b00 + e01 * b10 + e02 * b20, e00 * b01 + e01 * b11, e00 * b02 + e01 * b12 + e02 * b22),
-                (e10 * b00 + e11 * b10 + e12 * b20, e10 * b01 + e11 * b11, e10 * b02 + e11 * b12 + e12 * b22),
-                (e20 * b00 + e21 * b10 + e22 * b20, e20 * b01 + e21 * b11, e20 * b02 + e21 * b12 + e22 * b22))
+        x_ned = (e00 * b00 + e01 * b10 + e02 * b20, e10 * b00 + e11 * b10 + e12 * b20,
+                 e20 * b00 + e21 * b10 + e22 * b20)
         # pitch-frame inertial rate: R_y(θ)ᵀ (R_z(ψ)ᵀ ω_b + ψ̇ z) + θ̇ y   (eq. 13 of the paper, FRD)
         wx, wy, wz = carrier.rate_body_rad_s
         hx, hy, hz = ch * wx + sh * wy, -sh * wx + ch * wy, wz + self.yaw_rate_rad_s
@@ -209,7 +206,7 @@ class GimbalPlant:
         fz = e02 * nx + e12 * ny + e22 * nz + ax * ry - ay * rx + wx * c1 - wy * c0
         # ... into pitch-frame axes: R_bpᵀ f
         f_p = (b00 * fx + b10 * fy + b20 * fz, b01 * fx + b11 * fy, b02 * fx + b12 * fy + b22 * fz)
-        return PlantTruth(w_p, f_p, r_ep)  # type: ignore[arg-type]
+        return PlantTruth(w_p, f_p, x_ned)  # type: ignore[arg-type]
 
 
 class SimulatedMotors:

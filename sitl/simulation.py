@@ -162,7 +162,11 @@ class _Stats(_RmsMax):
         if x == 0.0 and self.mean == 0.0:
             self.n += 1  # a carrier axis at rest: exactly what the full update would leave
             return
-        _RmsMax.add(self, x)
+        self.n += 1  # (_RmsMax.add, inlined: five of these run every sample)
+        self.sum_sq += x * x
+        ax = abs(x)
+        if ax > self.max_abs:
+            self.max_abs = ax
         delta = x - self.mean
         self.mean += delta / self.n
         self.m2 += delta * (x - self.mean)
@@ -397,10 +401,10 @@ class Simulation:
             # the board's watchdogs; on a pseudo-terminal (real time) also its answers to what arrived (on
             # the in-memory line it answered the app's writes as they came)
             self.motor_twin.service()
-        r = plant_truth.r_earth_camera
-        sp = -r[2][0]
+        x_n, x_e, x_d = plant_truth.camera_x_ned
+        sp = -x_d
         cam_pitch = math.asin(1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp))
-        cam_yaw = math.atan2(r[1][0], r[0][0])
+        cam_yaw = math.atan2(x_e, x_n)
         err_pitch = cam_pitch - self._target_pitch_rad
         err_yaw = wrap_pi(cam_yaw - self._target_yaw_rad - (0.0 if self.target_yaw_earth else truth.yaw_rad))
         self.last_camera_rad = (cam_pitch, cam_yaw)

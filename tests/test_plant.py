@@ -8,11 +8,19 @@ import numpy as np
 import pytest
 
 from mavgimbal.motors import MotorCommand, MotorState
+from mavgimbal.rotations import euler_to_quat, quat_to_matrix
 from sitl.motion import CarrierTruth, EulerSwayMotion, SineAxis
 from sitl.plant import GimbalPlant, PlantParams, SimulatedMotors
 
 DT = 1.0 / 819.2
 D = math.radians
+
+
+def camera_matrix(plant: GimbalPlant, carrier: CarrierTruth) -> np.ndarray:
+    """R_ep = R_eb R_bp: the carrier's Z-Y-X attitude, then the joints (heading about z, pitch about y)."""
+    r_eb = np.array(quat_to_matrix(euler_to_quat(carrier.roll_rad, carrier.pitch_rad, carrier.yaw_rad)))
+    r_bp = np.array(quat_to_matrix(euler_to_quat(0.0, plant.pitch_rad, plant.yaw_rad)))
+    return r_eb @ r_bp
 
 
 def test_gyro_truth_is_the_derivative_of_the_camera_attitude():
@@ -25,9 +33,13 @@ def test_gyro_truth_is_the_derivative_of_the_camera_attitude():
         t += DT
         plant.step(DT, motion.truth(t))
     before = plant.truth(motion.truth(t))
+    r0 = camera_matrix(plant, motion.truth(t))
     t += DT
     after = plant.step(DT, motion.truth(t))
-    r0, r1 = np.array(before.r_earth_camera), np.array(after.r_earth_camera)
+    r1 = camera_matrix(plant, motion.truth(t))
+    # the line of sight the truth reports is the camera's x axis
+    np.testing.assert_allclose(before.camera_x_ned, r0[:, 0], atol=1e-12)
+    np.testing.assert_allclose(after.camera_x_ned, r1[:, 0], atol=1e-12)
     skew = r1.T @ (r1 - r0) / DT  # ≈ [ω]× over one step
     omega = np.array([skew[2, 1], skew[0, 2], skew[1, 0]])
     mid = 0.5 * (np.array(before.imu_rate_rad_s) + np.array(after.imu_rate_rad_s))
