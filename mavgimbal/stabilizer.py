@@ -376,10 +376,12 @@ class Stabilizer:
             age = _EXTRAPOLATE_S
         # second-order extrapolation to now: ω(now) = ω + ω̇·age + ½·jerk·age², with ω̇ at the message
         # time (`_carrier_d0`)
-        r, d0, j = self._carrier_rates, self._carrier_d0, self._carrier_jerk
-        self._carrier_rate_dot = (d0[0] + j[0] * age, d0[1] + j[1] * age, d0[2] + j[2] * age)
+        r0, r1, r2 = self._carrier_rates
+        d0, d1, d2 = self._carrier_d0
+        j0, j1, j2 = self._carrier_jerk
+        self._carrier_rate_dot = (d0 + j0 * age, d1 + j1 * age, d2 + j2 * age)
         a2 = 0.5 * age * age
-        return (r[0] + d0[0] * age + j[0] * a2, r[1] + d0[1] * age + j[1] * a2, r[2] + d0[2] * age + j[2] * a2)
+        return (r0 + d0 * age + j0 * a2, r1 + d1 * age + j1 * a2, r2 + d2 * age + j2 * a2)
 
     # ------------------------------------------------------------ the cycle
 
@@ -412,7 +414,8 @@ class Stabilizer:
             cp_, sp_ = math.cos(jp0), math.sin(jp0)
             lever_done = True
             hx, hy = cy_ * vx + sy_ * vy, -sy_ * vx + cy_ * vy
-            acc = (acc[0] - (cp_ * hx - sp_ * vz), acc[1] - hy, acc[2] - (sp_ * hx + cp_ * vz))
+            f0, f1, f2 = acc
+            acc = (f0 - (cp_ * hx - sp_ * vz), f1 - hy, f2 - (sp_ * hx + cp_ * vz))
         w_ref = self._vehicle_tilt_weight
         if w_ref > 0.0 and joints_rad is not None and carrier_rates is not None and self._rates_recent:
             # a second vertical: the autopilot's (its attitude, turned forward by its rates over the

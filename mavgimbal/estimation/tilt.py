@@ -340,7 +340,14 @@ class TiltEstimator(EstimatorBase):
         if s is None:
             return
         gx, gy, gz, ax, ay, az, acc_ok, dt = s
-        w2 = self._propagate(gx, gy, gz, dt)
+        rest_on = self._rest_on
+        if rest_on:
+            self._rest_gyro(gx, gy, gz)
+        # strapdown step with the bias-corrected rate (exact for a constant rate over dt)
+        wx, wy, wz = gx - self.bx, gy - self.by, gz - self.bz
+        self.rate_rad_s = (wx, wy, wz)
+        w2 = wx * wx + wy * wy + wz * wz
+        self.qg = qg = quat_integrate(self.qg, wx, wy, wz, dt)
         if not acc_ok:
             self.accepted = False
             self.reason = "invalid_acc"
@@ -348,10 +355,25 @@ class TiltEstimator(EstimatorBase):
             self._t_rest = 0.0
             self.invalid_samples += 1
             return
-        ex, ey, ez = self._to_inertial(ax, ay, az)
-        rest = self._detect_rest(dt) if self._rest_on else False
+        # the accelerometer in the ``qg`` frame (v' = v + w t + u x t, t = 2 u x v) and its short low-pass
+        qw, qx, qy, qz = qg
+        tx = 2.0 * (qy * az - qz * ay)
+        ty = 2.0 * (qz * ax - qx * az)
+        tz = 2.0 * (qx * ay - qy * ax)
+        ex = ax + qw * tx + qy * tz - qz * ty
+        ey = ay + qw * ty + qz * tx - qx * tz
+        ez = az + qw * tz + qx * ty - qy * tx
+        kf = self._k_fast
+        ux, uy, uz = self._af
+        self._af = (ux + kf * (ex - ux), uy + kf * (ey - uy), uz + kf * (ez - uz))
+        if rest_on:
+            self._rest_acc(ex, ey, ez)
+            rest = self._detect_rest(dt)
+        else:
+            rest = False
         startup, k, accepted, reason = self._gate(dt, w2, rest)
-        self._filter_gravity(ex, ey, ez, ax * ax + ay * ay + az * az, startup, k, accepted)
+        # (|a|² for the start-up stage's free-fall test, read only then)
+        self._filter_gravity(ex, ey, ez, ax * ax + ay * ay + az * az if startup else 0.0, startup, k, accepted)
         self._correct_inclination(reason, w2)
         if rest:
             self._learn_bias_at_rest(dt)
@@ -418,39 +440,20 @@ class TiltEstimator(EstimatorBase):
             self._t_run = 0.0  # the integral is wrong now: let the accelerometer re-level it
         return gx, gy, gz, ax, ay, az, acc_ok, dt
 
-    def _propagate(self, gx: float, gy: float, gz: float, dt: float) -> float:
-        """Gyro low-passes of the rest detector and the strapdown step of ``qg``; returns |ω|²."""
-        if self._rest_on:
-            kf = self._k_fast
-            kr = self._k_rest
-            fx, fy, fz = self._gf
-            self._gf = (fx + kf * (gx - fx), fy + kf * (gy - fy), fz + kf * (gz - fz))
-            mx, my, mz = self._gm
-            self._gm = (mx + kr * (gx - mx), my + kr * (gy - my), mz + kr * (gz - mz))
-        # strapdown step with the bias-corrected rate (exact for a constant rate over dt)
-        wx, wy, wz = gx - self.bx, gy - self.by, gz - self.bz
-        self.rate_rad_s = (wx, wy, wz)
-        w2 = wx * wx + wy * wy + wz * wz
-        self.qg = quat_integrate(self.qg, wx, wy, wz, dt)
-        return w2
-
-    def _to_inertial(self, ax: float, ay: float, az: float) -> tuple[float, float, float]:
-        """The accelerometer in the ``qg`` frame (v' = v + w t + u x t, t = 2 u x v), and its low-passes."""
-        qw, qx, qy, qz = self.qg
-        tx = 2.0 * (qy * az - qz * ay)
-        ty = 2.0 * (qz * ax - qx * az)
-        tz = 2.0 * (qx * ay - qy * ax)
-        ex = ax + qw * tx + qy * tz - qz * ty
-        ey = ay + qw * ty + qz * tx - qx * tz
-        ez = az + qw * tz + qx * ty - qy * tx
+    def _rest_gyro(self, gx: float, gy: float, gz: float) -> None:
+        """The rest detector's short and long gyro low-passes (IMU frame)."""
         kf = self._k_fast
-        ux, uy, uz = self._af
-        self._af = (ux + kf * (ex - ux), uy + kf * (ey - uy), uz + kf * (ez - uz))
-        if self._rest_on:
-            kr = self._k_rest
-            mx, my, mz = self._am
-            self._am = (mx + kr * (ex - mx), my + kr * (ey - my), mz + kr * (ez - mz))
-        return ex, ey, ez
+        kr = self._k_rest
+        fx, fy, fz = self._gf
+        self._gf = (fx + kf * (gx - fx), fy + kf * (gy - fy), fz + kf * (gz - fz))
+        mx, my, mz = self._gm
+        self._gm = (mx + kr * (gx - mx), my + kr * (gy - my), mz + kr * (gz - mz))
+
+    def _rest_acc(self, ex: float, ey: float, ez: float) -> None:
+        """The rest detector's long accelerometer low-pass (``qg`` frame; the short one is the gate's)."""
+        kr = self._k_rest
+        mx, my, mz = self._am
+        self._am = (mx + kr * (ex - mx), my + kr * (ey - my), mz + kr * (ez - mz))
 
     def _detect_rest(self, dt: float) -> bool:
         """Rest: short and long gyro and accelerometer low-passes agree for ``rest_min_s`` (run with
