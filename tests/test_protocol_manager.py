@@ -640,8 +640,17 @@ def test_random_streamed_setpoints_never_raise():
         sp = p.setpoint
         for x in (sp.pitch_rad, sp.yaw_rad, sp.pitch_rate_rad_s, sp.yaw_rate_rad_s):
             assert x is None or math.isfinite(x)  # nothing non-finite ever reaches the stabilizer
-        if sp.pitch_rad is not None:
-            assert abs(sp.pitch_rad) <= math.pi / 2 + 1e-9  # an attitude's pitch; the shaper limits it
+        if sp.pitch_rad is not None and kind in (282, 284):
+            assert abs(sp.pitch_rad) <= math.pi / 2 + 1e-9  # an attitude quaternion's pitch
+        # the protocol passes on what was requested (SET_PITCHYAW's pitch may be any finite angle); the
+        # shaper, the one owner of the limits, keeps the reference within them
+        sh = SetpointShaper(p.limits)
+        dt = 1.0 / 819.2  # the control cycle
+        tol = p.limits.pitch_max_accel_rad_s2 * dt * dt  # the shaper's one-step discretisation bound
+        for k in range(1000):
+            sh.update(sp, 1.0 + dt * k, dt, camera_pitch_rad=sh.pitch_rad, camera_yaw_vehicle_rad=0.0,
+                      frame_pitch_rad=sh.pitch_rad, frame_yaw_rad=0.0, heading_rad=0.0)
+            assert p.limits.pitch_min_rad - tol <= sh.pitch_rad <= p.limits.pitch_max_rad + tol
         for o in p.tick(1.1, gimbal_state(t_s=1.1)):
             on_wire(o.msg)
 
