@@ -102,8 +102,8 @@ class ErrorModel:
     gyro_lf_corner_hz: float = 1.0  # design choice: where the excess low-frequency noise rolls off
     gyro_bias_instability_dps: float = 0.015
     gyro_bias_tau_s: float = 100.0  # design choice: correlation time of the bias process
-    # 1σ per axis, redrawn at each power-up. Not data-sheet figures (ref §5 has none): the gyro's is the
-    # spine's assumption (0.3 °/s, below VQF's 0.5 °/s prior), the accelerometer's equals its in-run
+    # 1σ per axis, redrawn at each power-up. Not data-sheet figures (ref §5 has none): the gyro's is a
+    # design choice (0.3 °/s, below VQF's 0.5 °/s prior), the accelerometer's equals its in-run
     # figure. Every 1 mg of accelerometer bias tilts the sensed vertical by 0.057°.
     gyro_turn_on_bias_dps: float = 0.3
     gyro_bias_tc_dps_per_c: float = 0.1  # ADIS16350 (16355: 0.01)

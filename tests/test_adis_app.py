@@ -1,4 +1,4 @@
-"""The spine's loop reads the sensor through this driver and this simulator; faults injected into the
+"""The app's control loop reads the sensor through this driver and this simulator; faults injected into the
 simulated part become the gimbal's failure flags (GIMBAL_DEVICE_ATTITUDE_STATUS) and the loop keeps
 running, then recovers."""
 
@@ -13,7 +13,7 @@ from sitl.simulation import SAMPLE_PERIOD_S, SimOptions, Simulation
 E = GimbalDeviceError
 
 
-def test_the_spine_uses_this_driver_and_simulator() -> None:
+def test_the_control_loop_uses_this_driver_and_simulator() -> None:
     sim = Simulation(SimOptions(scenario="still", duration_s=1.0, seed=0))
     assert type(sim.sensor) is SimulatedAdis16350
     assert type(sim.app.imu) is Adis16350

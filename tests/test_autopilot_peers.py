@@ -186,7 +186,7 @@ def test_manager_mode_behind_an_autopilot_without_gimbal_support() -> None:
     assert gcs_seen.get("GIMBAL_MANAGER_STATUS", 0) > 5
     assert app["protocol_mode"] == "standalone" and app["command"]["yaw_frame"] == "earth"
     # the camera (the simulated plant's truth) holds heading 010° on the autopilot's yawing carrier; pitch
-    # gets only a sanity bound here: after the 28° slew when the heading first arrives the spine
+    # gets only a sanity bound here: after the 28° slew when the heading first arrives the
     # estimator may take seconds to settle, and its accuracy is tested with the estimator
     los = app["los_error_deg"]
     assert los["heading"]["rms"] < 1.0 and los["pitch"]["rms"] < 2.5, los

@@ -25,7 +25,7 @@ def test_pitch_sway_is_isolated(sway_summary: dict) -> None:
     los = sway_summary["los_error_deg"]["pitch"]
     # the carrier really moved as asked: RMS of a sine is amplitude / sqrt(2)
     assert carrier_rms == pytest.approx(SWAY_DEG / math.sqrt(2), rel=0.02)
-    # bound reached by the spine: LOS RMS below 1/10 of the carrier RMS (-20 dB) and peak below 1/5 of
+    # the bound: LOS RMS below 1/10 of the carrier RMS (-20 dB) and peak below 1/5 of
     # the sway amplitude
     assert los["rms"] < 0.1 * carrier_rms
     assert los["max"] < 0.2 * SWAY_DEG
