@@ -80,6 +80,7 @@ _EXTRAPOLATE_S = 0.05  # the carrier's rates and heading are extrapolated over a
 # then 4.6 mg rms: ADIS16350 1.85 mg/sqrt(Hz)), is within 0.05 g of it, the deviation the default
 # estimator's gate rejects (3°)
 _BLEND_TAU_S = 0.04
+_BLEND_K = SAMPLE_PERIOD_S / _BLEND_TAU_S  # its gain per sample
 _BLEND_AGREE_M_S2 = 0.05 * GRAVITY_M_S2
 _BLEND_AGREE2_M2_S4 = _BLEND_AGREE_M_S2 * _BLEND_AGREE_M_S2  # (compared with a squared norm)
 _DOWN_M_S2 = -GRAVITY_M_S2  # specific force of a level sensor at rest, along its z axis
@@ -246,7 +247,6 @@ class Stabilizer:
         self._recent_horizon_s = _EXTRAPOLATE_S  # rates older than this are not recent
         self._rates_recent = False  # the rates are recent enough for the lever-arm correction
         self._acc_short: tuple[float, float, float] = (0.0, 0.0, -GRAVITY_M_S2)  # accelerometer, 40 ms low-pass
-        self._k_short = SAMPLE_PERIOD_S / _BLEND_TAU_S
         self._carrier_m: kinematics.Mat3 | None = None
         self._carrier_heading_msg = 0.0
         self._heading_rate = 0.0
@@ -441,7 +441,7 @@ class Stabilizer:
             # only where the accelerometer agrees with it: a reading off by more than the carrier's
             # accelerations worth rejecting goes to the estimator whole, so that its gate sees the
             # whole deviation, not a blend that hides part of it
-            k = self._k_short
+            k = _BLEND_K
             ax_, ay_, az_ = acc
             lx, ly, lz = self._acc_short
             lx += k * (ax_ - lx)

@@ -276,17 +276,34 @@ def test_the_autopilots_vertical_takes_its_share_of_the_accelerometers_bias():
 
 
 def test_the_autopilots_vertical_is_carried_through_the_measured_joints():
-    # camera pitched down 30° by its joint on a level vehicle: the vertical the autopilot gives is the
-    # pitch frame's, so the estimate still converges on the (biased) accelerometer's pitch
-    pitch = D(-30.0)
-    st = Stabilizer(StabilizerParams(vehicle_tilt_weight=0.95))
-    t = 0.0
-    while t < 10.0:
-        st.update(sample(t, acc=tilted_accel(0.0, pitch)), HOLD, carrier(round(t / 0.02) * 0.02, (0.0, 0.0, 0.0)),
-                  (pitch, D(40.0)))
-        t += DT
-    assert st.attitude.pitch_rad == pytest.approx(pitch, abs=D(0.01))
-    assert st.attitude.roll_rad == pytest.approx(0.0, abs=D(0.01))
+    # a tilted vehicle (roll 8°, pitch -6°) and the camera turned by both joints (yaw 40°, pitch -30°):
+    # the accelerometer reads the pitch frame's specific force (built here from the rotation matrices)
+    # plus 3 mg along its x axis. Carried through the joints right, the autopilot's vertical agrees with
+    # that reading within the 0.05 g agreement limit and takes 0.95 of the bias away; carried wrong (a
+    # sign, an axis order), it disagrees by several degrees, is not blended, and the bias stays whole.
+    from mavgimbal.rotations import euler_to_matrix as e2m
+    from mavgimbal.rotations import matmul, matrix_to_euler, mul_vec_t, rot_y, rot_z
+
+    v_roll, v_pitch, jy, jp = D(8.0), D(-6.0), D(40.0), D(-30.0)
+    r = matmul(matmul(e2m(v_roll, v_pitch, 0.0), rot_z(jy)), rot_y(jp))  # pitch frame -> earth
+    f = mul_vec_t(r, (0.0, 0.0, -GRAVITY_M_S2))
+    bias = 3e-3 * GRAVITY_M_S2
+    acc = (f[0] + bias, f[1], f[2])
+    true_roll, true_pitch, _ = matrix_to_euler(r)
+
+    def pitch_error(weight: float) -> float:
+        st = Stabilizer(StabilizerParams(vehicle_tilt_weight=weight))
+        t = 0.0
+        while t < 20.0:
+            st.update(sample(t, acc=acc), HOLD,
+                      carrier(round(t / 0.02) * 0.02, (0.0, 0.0, 0.0), roll=v_roll, pitch=v_pitch), (jp, jy))
+            t += DT
+        assert st.attitude.roll_rad == pytest.approx(true_roll, abs=D(0.02))
+        return st.attitude.pitch_rad - true_pitch
+
+    alone = pitch_error(0.0)
+    assert abs(alone) > 0.5 * math.atan(3e-3)  # the bias's tilt (its share in pitch depends on the pose)
+    assert abs(pitch_error(0.95)) < 0.1 * abs(alone)
 
 
 def test_without_measured_joints_or_recent_rates_the_accelerometer_stands_alone():
