@@ -53,6 +53,11 @@ MOTOR_ERROR_CURRENT_LIMIT_VIOLATION = 0x1000
 ENCODER_ERROR_ABS_SPI_COM_FAIL = 0x80
 MAX_LINE_LENGTH = 256
 _CR, _BANG = ord("\r"), ord("!")
+# a checksum (0..255) as the decimal text that follows ``*``, and as a reply's ``*NN\r\n`` end: looked up,
+# not formatted, for the lines of every batch. A request's ``*NN`` equal to the text is a good checksum;
+# one that is not (a wrong sum, or a right one written with a leading zero) goes to the general parser.
+_DECIMAL = tuple(b"%d" % n for n in range(256))
+_REPLY_END = tuple(b"*%d\r\n" % n for n in range(256))
 FIRMWARE = (0, 5, 6)
 
 
@@ -76,6 +81,24 @@ class TwinAxisConfig:
     encoder_offset_turns: float = 0.0  # pos_estimate with the joint at 0
     motor_type: int = MOTOR_TYPE_GIMBAL
     is_calibrated: bool = True
+    _loop = None  # (not a field) the velocity loop's constants of this configuration, see `loop_constants`
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        # any write (the property tree's ``w``, a test) invalidates the velocity loop's derived constants
+        object.__setattr__(self, name, value)
+        object.__setattr__(self, "_loop", None)
+
+    def loop_constants(self) -> tuple[int, float, float, float, float, float, float, int]:
+        """(encoder direction, direction · 2π, torque limit Nm, vel_limit, vel_gain and vel_integrator_gain
+        per rad, encoder offset, cpr): what `TwinAxis.joint_rate` reads every sample, derived once per
+        configuration (each in the very operation the loop's equations use, so the results are the same)."""
+        k = self._loop
+        if k is None:
+            d = self.encoder_direction
+            k = (d, d * TWO_PI, self.current_lim * self.torque_constant, self.vel_limit, self.vel_gain / TWO_PI,
+                 self.vel_integrator_gain / TWO_PI, self.encoder_offset_turns, self.cpr)
+            object.__setattr__(self, "_loop", k)
+        return k
 
 
 class TwinAxis:
@@ -149,21 +172,20 @@ class TwinAxis:
     # JointDriver
     def joint_rate(self, rate_rad_s: float, angle_rad: float, inertia_kg_m2: float, other_accel_rad_s2: float,
                    dt_s: float) -> float:
+        """The velocity loop over one plant step (runs per axis every sample: the configuration's constants
+        come derived, `TwinAxisConfig.loop_constants`)."""
         c = self.c
-        d = c.encoder_direction
+        d, d_two_pi, t_max, lim, kp, ki, offset_turns, cpr = c._loop or c.loop_constants()
         if self.current_state != CLOSED_LOOP:
             self.torque_nm = 0.0
             new = rate_rad_s + dt_s * other_accel_rad_s2
         elif self.control_mode == 1:  # torque control
-            t_max = c.current_lim * c.torque_constant
             self.torque_nm = max(-t_max, min(t_max, self.input_torque))
             new = rate_rad_s + dt_s * (d * self.torque_nm / inertia_kg_m2 + other_accel_rad_s2)
         else:
-            t_max = c.current_lim * c.torque_constant
-            lim = c.vel_limit
-            target = d * TWO_PI * (lim if self.input_vel > lim else -lim if self.input_vel < -lim else self.input_vel)
-            kp = c.vel_gain / TWO_PI  # Nm per rad/s
-            k = kp / inertia_kg_m2
+            vel = self.input_vel
+            target = d_two_pi * (lim if vel > lim else -lim if vel < -lim else vel)
+            k = kp / inertia_kg_m2  # kp: Nm per rad/s
             integ = self.integrator_nm
             new = (rate_rad_s + dt_s * (k * target + integ / inertia_kg_m2 + other_accel_rad_s2)) / (1.0 + dt_s * k)
             torque = kp * (target - new) + integ
@@ -172,10 +194,10 @@ class TwinAxis:
                 new = rate_rad_s + dt_s * (torque / inertia_kg_m2 + other_accel_rad_s2)
                 self.integrator_nm = integ * 0.99  # 0.5.x: the integrator decays while the torque saturates
             else:
-                self.integrator_nm = integ + c.vel_integrator_gain / TWO_PI * (target - new) * dt_s
+                self.integrator_nm = integ + ki * (target - new) * dt_s
             self.torque_nm = torque
         # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`)
-        self.pos_estimate = round((c.encoder_offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * c.cpr) / c.cpr
+        self.pos_estimate = round((offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * cpr) / cpr
         self.vel_estimate = d * new / TWO_PI
         return new
 
@@ -341,12 +363,13 @@ class SimulatedOdrive:
         now_s = self._now_s
         general = 0
         out = self._out
+        reply_end = _REPLY_END
         for line in pieces:
             action = cached(line)
             if action is not None:  # a request seen before (f, u, r lines repeat every batch)
                 if action.__class__ is TwinAxis:  # ``f <axis>*NN``: the feedback, answered here
                     body = b"%f %f" % (action.pos_estimate, action.vel_estimate)
-                    out.append(body + b"*%d\r\n" % reduce(xor, body, 0))  # (`_checksum`, inlined)
+                    out.append(body + reply_end[reduce(xor, body, 0)])  # (`_checksum`, inlined)
                 else:
                     action()
                 continue
@@ -356,7 +379,7 @@ class SimulatedOdrive:
                 # odd spacing, a comment) goes the general way, which gives the same result or the error
                 head, star, ck_text = line.partition(b"*")  # (the first '*': "v N " holds none)
                 value_text = head[4:]
-                if star and ck_text.isdigit() and int(ck_text) == self._v_prefix_ck[n] ^ reduce(xor, value_text, 0):
+                if ck_text == _DECIMAL[self._v_prefix_ck[n] ^ reduce(xor, value_text, 0)]:  # (no '*': b"")
                     try:
                         value = float(value_text)  # fails on a second number or a ';' comment
                     except ValueError:
@@ -574,11 +597,21 @@ class SimulatedOdrive:
         attribute = getattr(getter, "attribute", None)
         if attribute is not None and use_ck:  # (the error poll's ``r axisN.error``: an int, read directly)
             obj, name = attribute
+            replies: dict[int, bytes] = {}  # the reply to each integer value read so far (errors: a few)
 
             def read_attribute() -> None:
                 value = getattr(obj, name)
-                body = b"%d" % value if type(value) is int else text(value)  # (= `_value_text` for an int)
-                out.append(body + b"*%d\r\n" % reduce(xor, body, 0))  # (`_checksum`)
+                if type(value) is int:  # (not a bool, whose reply differs from its equal int's)
+                    reply = replies.get(value)
+                    if reply is None:
+                        body = b"%d" % value  # (= `_value_text` for an int)
+                        reply = body + _REPLY_END[reduce(xor, body, 0)]  # (`_checksum`)
+                        if len(replies) < 64:
+                            replies[value] = reply
+                    out.append(reply)
+                    return
+                body = text(value)
+                out.append(body + _REPLY_END[reduce(xor, body, 0)])
             return read_attribute
 
         def read() -> None:

@@ -25,7 +25,7 @@ from mavgimbal.motors.odrive import (
 from mavgimbal.schema import ConfigError
 from mavgimbal.types import GimbalDeviceError
 from sitl.motion import CarrierTruth
-from sitl.odrive import CLOSED_LOOP, IDLE, TwinAxisConfig, odrive_on_pipe
+from sitl.odrive import CLOSED_LOOP, IDLE, TwinAxis, TwinAxisConfig, odrive_on_pipe
 from sitl.plant import GimbalPlant
 
 DT = 1.0 / 819.2
@@ -112,21 +112,26 @@ def test_the_board_answers_the_same_to_a_chunk_whole_or_byte_by_byte():
     lines = [encode_line("v 0 0.12500", True), encode_line("v 1 -0.25000", True), encode_line("f 0", True),
              encode_line("f 1", True), encode_line("r axis1.error", True), encode_line("u 1", True),
              encode_line("v 0 0.5 0.01", True), b"v 1 0.3\n", b"v 0 0.1 ; note\n", encode_line("v 0 x", True),
-             b"v 1 0.75000*1\n", encode_line("v 3 0.1", True), b"f 1\n", encode_line("r vbus_voltage", True)]
+             b"v 1 0.75000*1\n", encode_line("v 3 0.1", True), b"f 1\n", encode_line("r vbus_voltage", True),
+             b"v 1 0.62500*0%d\n" % checksum(b"v 1 0.62500"),  # a good checksum written with a leading zero
+             encode_line("r axis0.error", True)]
     whole, _ = odrive_on_pipe()
     split, _ = odrive_on_pipe()
     for board in (whole, split):
         board.axes[0].pos_estimate, board.axes[1].vel_estimate = 0.3125, -0.046875
         board.axes[1].error = 0x800
     t = 1.0
-    for _ in range(2):  # twice: the second time the repeated lines are known
+    for error in (0x800, 0, 0x800):  # again and again: from the second time the repeated lines are known
+        for board in (whole, split):
+            board.axes[0].error = error  # (the reply to a repeated read follows the value)
         for line in [b"".join(lines), *lines]:  # all at once, then one by one (each at its own time)
             t += 0.01
             replies = talk(whole, line, t)
             assert replies == b"".join(talk(split, line[i:i + 1], t) for i in range(len(line)))
             assert _board_state(whole) == _board_state(split) and whole.counters == split.counters
-    assert whole.counters["bad_checksum"] == 4  # one bad line, sent 2 x 2 times
-    assert talk(whole, lines[-3]) == b"invalid motor 3*%d\r\n" % checksum(b"invalid motor 3")
+    assert whole.counters["bad_checksum"] == 6  # one bad line, sent 3 x 2 times
+    assert whole.axes[1].input_vel == 0.625
+    assert talk(whole, encode_line("v 3 0.1", True)) == b"invalid motor 3*%d\r\n" % checksum(b"invalid motor 3")
 
 
 def test_a_watchdog_switched_on_later_runs_out_on_time():
@@ -157,6 +162,45 @@ def test_the_backend_reads_a_batch_the_same_whole_or_split_across_reads():
         seen.append((rig.out.joint_angles_rad(), rig.out.joint_rates_rad_s(), dict(rig.out.counters)))
     assert seen[0] == seen[1] == seen[2]
     assert seen[0][0] == pytest.approx((0.25 * 2 * math.pi, -0.5 * 2 * math.pi))
+    # a good checksum written with a leading zero, a wrong one: the whole batch's short way declines both,
+    # the line-by-line check takes the first and drops the second
+    for ck_text, batches, bad in ((b"0%d", 1, 0), (b"%d1", 0, 1)):
+        rig = Rig()
+        rig.run(DRIVE, 0.5)
+        before = dict(rig.out.counters)
+        body = b"0.250000 -0.125000"
+        rig.line.inbox += b"%s*%s\r\n" % (body, ck_text % checksum(body)) + replies[replies.index(b"\r\n") + 2:]
+        rig.out._receive(rig.clock.now_s())
+        assert rig.out.counters["batches"] - before["batches"] == batches
+        assert rig.out.counters["bad_checksum"] - before["bad_checksum"] == bad
+        if batches:
+            assert rig.out.joint_angles_rad() == seen[0][0]
+
+
+def test_a_configuration_written_over_the_line_reaches_the_velocity_loop():
+    # the loop derives its constants once per configuration: a write through the property tree renews them
+    board, _ = odrive_on_pipe()
+    written = board.axes[0]
+    written.joint_rate(0.0, 0.0, 2.5e-4, 0.0, DT)  # (constants of the default configuration derived)
+    talk(board, b"w axis0.controller.config.vel_gain 0.9\nw axis0.motor.config.current_lim 1.5\n"
+                b"w axis0.controller.config.vel_limit 0.8\nw axis0.controller.config.vel_integrator_gain 20\n"
+                b"w axis0.encoder.config.cpr 4096\nw axis0.requested_state 8\nv 0 0.7\n")
+    fresh = TwinAxis(TwinAxisConfig(vel_gain=0.9, current_lim=1.5, vel_limit=0.8, vel_integrator_gain=20.0,
+                                    cpr=4096))
+    default = TwinAxis(TwinAxisConfig())
+    for axis in (fresh, default):
+        axis.request(CLOSED_LOOP)
+        axis.control_mode, axis.input_vel = 2, 0.7
+    runs = []
+    for axis in (written, fresh, default):
+        rate, angle, seen = 0.0, 0.0, []
+        for _ in range(200):
+            rate = axis.joint_rate(rate, angle, 2.5e-4, 0.5, DT)
+            angle += DT * rate
+            seen.append((rate, axis.torque_nm, axis.integrator_nm, axis.pos_estimate))
+        runs.append(seen)
+    assert runs[0] == runs[1]  # bit for bit
+    assert runs[0] != runs[2]
 
 
 # ---------------------------------------------------------------- start-up, feedback, states

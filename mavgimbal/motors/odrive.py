@@ -181,6 +181,9 @@ _FEEDBACK_START = b"-0123456789"  # how a number starts (every reply but the err
 # and clears a TypeError each time, many times slower than the search.
 _SPACE, _LF = ord(" "), ord("\n")
 _NO_ERROR_REPLY = b"0*48"  # ``0`` (an axis error of none) with its checksum, ord("0")
+# a checksum (0..255) as the decimal text after ``*``: a reply's ``*NN`` equal to it is a good one; one
+# that is not (a wrong sum, or a right one with a leading zero) is left to the line-by-line check
+_DECIMAL = tuple(b"%d" % n for n in range(256))
 
 ERROR_REPLIES = ("invalid command format", "invalid motor", "invalid property", "not implemented",
                  "unknown command")
@@ -558,9 +561,9 @@ class OdriveOutput:
             return False
         a, star_a, ck_a = line_a.rpartition(b"*")
         b, star_b, ck_b = line_b.rpartition(b"*")
-        if not (star_a and star_b and ck_a.isdigit() and ck_b.isdigit() and _SPACE in a and _SPACE in b
-                and a[0] in _FEEDBACK_START and b[0] in _FEEDBACK_START
-                and int(ck_a) == reduce(xor, a, 0) and int(ck_b) == reduce(xor, b, 0)):  # (`checksum`)
+        if not (star_a and star_b and _SPACE in a and _SPACE in b and a[0] in _FEEDBACK_START
+                and b[0] in _FEEDBACK_START
+                and ck_a == _DECIMAL[reduce(xor, a, 0)] and ck_b == _DECIMAL[reduce(xor, b, 0)]):  # (`checksum`)
             return False
         self._last_reply_s = now
         if self._outstanding > 0:
