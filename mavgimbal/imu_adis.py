@@ -390,6 +390,9 @@ class SelfTestResult:
 _SAMPLE_SET = ("SUPPLY_OUT", "XGYRO_OUT", "YGYRO_OUT", "ZGYRO_OUT", "XACCL_OUT", "YACCL_OUT", "ZACCL_OUT",
                "XTEMP_OUT", "SMPL_PRD")
 _MOTION_NAMES = _SAMPLE_SET[1:7]
+# the 14-bit two's complement value of bits 13:0 of any 16-bit word (ref §4.2), whatever ND and EA are
+_SIGNED14 = [(v ^ 0x2000) - 0x2000 for v in range(0x4000)] * 4
+_new_tuple = tuple.__new__
 
 
 class Adis16350:
@@ -428,10 +431,16 @@ class Adis16350:
         self._last_fresh_s = clock.now_s()
         self._busy_until_s = -math.inf  # a command the host issued keeps the part busy until then
         self._period_s = smpl_prd_period_s(0x01)
-        self._prev_motion: tuple[int, ...] = (-1,) * 6
+        # the previous motion words' values (None: no previous sample) and how many samples each has
+        # not changed for
+        self._prev_motion: tuple[int | None, ...] = (None,) * 6
         self._same_count = [0] * 6
         self._counting = False
         self._stuck_limit = 80
+        self._supply_word = -1  # the last SUPPLY_OUT and XTEMP_OUT words and their values
+        self._supply_v = math.nan
+        self._temp_word = -1
+        self._temp_c = math.nan
         self._apply_timing()
 
     # ------------------------------------------------------------ protocol
@@ -599,7 +608,7 @@ class Adis16350:
         self.read_register("STATUS")  # clears what start-up latched
         endurance, supply, temp = self.read_registers(("ENDURANCE", "SUPPLY_OUT", "XTEMP_OUT"))
         self._last_fresh_s = self.clock.now_s()
-        self._prev_motion = (-1,) * 6
+        self._prev_motion = (None,) * 6
         self._same_count = [0] * 6
         assert self.smpl_prd is not None
         return AdisInfo(self.model, self.smpl_prd, 1.0 / self._period_s, self.filter_taps,
@@ -728,6 +737,49 @@ class Adis16350:
             return ImuFault(now, ImuFaultKind.NOT_RESPONDING, f"SPI transfer failed: {e}")
         # w[0] is the answer to whatever came before: discarded. w[1..9] = _SAMPLE_SET.
         _, supply, gx, gy, gz, ax, ay, az, temp, echo = w
+        # The usual burst, checked with comparisons only: SMPL_PRD echoed, ND set and EA clear in every
+        # word (bits 15:14 = 10), bits 13:12 of SUPPLY_OUT and XTEMP_OUT clear. `_burst_fault` then finds
+        # nothing, so it is consulted only for any other burst.
+        if not (echo == self.smpl_prd and 0x8000 <= supply < 0x9000 and 0x8000 <= temp < 0x9000
+                and 0x8000 <= gx < 0xC000 and 0x8000 <= gy < 0xC000 and 0x8000 <= gz < 0xC000
+                and 0x8000 <= ax < 0xC000 and 0x8000 <= ay < 0xC000 and 0x8000 <= az < 0xC000):
+            fault = self._burst_fault(now, w)
+            if fault is not None:
+                return fault
+        self._last_fresh_s = now
+        if supply != self._supply_word:  # the rail rarely moves: its decode is kept with its word
+            self._supply_word = supply
+            self._supply_v = (supply & 0x0FFF) * SUPPLY_SCALE_V
+        supply_v = self._supply_v
+        if not SUPPLY_MIN_V <= supply_v <= SUPPLY_MAX_V:
+            return ImuFault(now, ImuFaultKind.SUPPLY, f"supply {supply_v:.3f} V outside 4.75..5.25 V")
+        signed = _SIGNED14
+        m0, m1, m2, m3, m4, m5 = signed[gx], signed[gy], signed[gz], signed[ax], signed[ay], signed[az]
+        m = (m0, m1, m2, m3, m4, m5)
+        p0, p1, p2, p3, p4, p5 = self._prev_motion
+        if m0 != p0 and m1 != p1 and m2 != p2 and m3 != p3 and m4 != p4 and m5 != p5:
+            # every channel moved: the common case, no counting needed
+            self._prev_motion = m
+            if self._counting:
+                self._same_count = [0] * 6
+                self._counting = False
+        else:
+            stuck = self._check_stuck(m)
+            if stuck is not None:
+                return ImuFault(now, ImuFaultKind.STUCK, stuck)
+        if temp != self._temp_word:
+            self._temp_word = temp
+            self._temp_c = TEMP_ZERO_C + (((temp & 0x0FFF) ^ 0x0800) - 0x0800) * TEMP_SCALE_C
+        g = self._gyro_lsb_rad_s
+        kx, ky, kz = self._accel_lsb_axes
+        # the NamedTuple's own __new__ is a Python call per sample; tuple.__new__ builds the same value
+        return _new_tuple(ImuSample, (now, (m0 * g, m1 * g, m2 * g), (m3 * kx, m4 * ky, m5 * kz),
+                                      self._temp_c, supply_v))
+
+    def _burst_fault(self, now: float, w: list[int]) -> ImuFault | None:
+        """Why the sample set `w` (the 10 words of a sample read) is unusable, or None: a command in
+        progress, frames out of step or a silent part, unused bits set, EA (then STATUS tells), ND clear."""
+        _, supply, gx, gy, gz, ax, ay, az, temp, echo = w
         if now < self._busy_until_s and (echo != self.smpl_prd
                                          or not (supply & ND_BIT or gx & gy & gz & ax & ay & az & ND_BIT)):
             return ImuFault(now, ImuFaultKind.BUSY, "executing a command (autonull or flash update)")
@@ -753,52 +805,20 @@ class Adis16350:
                 return ImuFault(now, ImuFaultKind.NOT_RESPONDING,
                                 f"no new data for {stale_s * 1e3:.1f} ms (ND never set)")
             return ImuFault(now, ImuFaultKind.NO_NEW_DATA, "ND clear: no sample since the last read")
-        self._last_fresh_s = now
-        supply_v = (supply & 0x0FFF) * SUPPLY_SCALE_V
-        if not SUPPLY_MIN_V <= supply_v <= SUPPLY_MAX_V:
-            return ImuFault(now, ImuFaultKind.SUPPLY, f"supply {supply_v:.3f} V outside 4.75..5.25 V")
-        p = self._prev_motion
-        m = (gx & 0x3FFF, gy & 0x3FFF, gz & 0x3FFF, ax & 0x3FFF, ay & 0x3FFF, az & 0x3FFF)
-        if m[0] != p[0] and m[1] != p[1] and m[2] != p[2] and m[3] != p[3] and m[4] != p[4] and m[5] != p[5]:
-            # every channel moved: the common case, no counting needed
-            self._prev_motion = m
-            if self._counting:
-                self._same_count = [0] * 6
-                self._counting = False
-        else:
-            stuck = self._check_stuck(m)
-            if stuck is not None:
-                return ImuFault(now, ImuFaultKind.STUCK, stuck)
-        g = self._gyro_lsb_rad_s
-        kx, ky, kz = self._accel_lsb_axes
-        # ((x & 0x3FFF) ^ 0x2000) - 0x2000 is the 14-bit sign extension, inlined for speed
-        return ImuSample(
-            now,
-            ((((gx & 0x3FFF) ^ 0x2000) - 0x2000) * g, (((gy & 0x3FFF) ^ 0x2000) - 0x2000) * g,
-             (((gz & 0x3FFF) ^ 0x2000) - 0x2000) * g),
-            ((((ax & 0x3FFF) ^ 0x2000) - 0x2000) * kx, (((ay & 0x3FFF) ^ 0x2000) - 0x2000) * ky,
-             (((az & 0x3FFF) ^ 0x2000) - 0x2000) * kz),
-            TEMP_ZERO_C + (((temp & 0x0FFF) ^ 0x0800) - 0x0800) * TEMP_SCALE_C,
-            supply_v,
-        )
+        return None
 
     def _check_stuck(self, m: tuple[int, ...]) -> str | None:
-        """Count, per motion channel, samples whose 14-bit value equals the previous one."""
-        prev, same = self._prev_motion, self._same_count
-        limit = self._stuck_limit
-        worst = None
-        for i in range(6):
-            if m[i] == prev[i]:
-                same[i] += 1
-                if same[i] >= limit and (worst is None or same[i] > same[worst]):
-                    worst = i
-            else:
-                same[i] = 0
+        """Count, per motion channel, samples whose 14-bit value equals the previous one; the channel
+        unchanged the longest (the first of equals) once that reaches the limit."""
+        same = [n + 1 if a == b else 0 for a, b, n in zip(m, self._prev_motion, self._same_count, strict=True)]
+        self._same_count = same
         self._prev_motion = m
         self._counting = True
-        if worst is None:
+        top = max(same)
+        if top < self._stuck_limit:
             return None
-        return f"{_MOTION_NAMES[worst]} unchanged for {same[worst]} samples"
+        worst = same.index(top)
+        return f"{_MOTION_NAMES[worst]} unchanged for {top} samples"
 
     def _alarm(self, now: float) -> ImuFault:
         status = self.read_register("STATUS")

@@ -26,8 +26,10 @@ half away from zero; the part answers no frames while it boots, writes flash or 
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+import operator
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -76,12 +78,46 @@ for _r in REGISTERS.values():
 # reads that only return the register (no output word, STATUS, GPIO, COMMAND or reserved): `_frame`'s
 # last case, which the bus answers without calling it
 _PLAIN_READ = tuple(not (1 <= i <= 12 or i in (_I_GPIO, _I_STATUS, _I_COMMAND)) for i in range(32))
+
+
+@functools.lru_cache(maxsize=64)
+def _read_plan(frames: tuple[int, ...]) -> tuple[Callable[[list[int]], tuple[int, ...]], int] | None:
+    """How to answer `frames` from the register image at once, or None when they need `_frame`.
+
+    Only for two or more frames that are all reads of output registers (each at most once: a second
+    read of one in the same transfer finds its ND cleared) and of plain registers. The plan is a
+    gather over `_out` (or the same words with ND set), followed by `_regs` at offset 12, and the ND
+    mask of the output registers it reads. Cached: the driver sends the same sample set every cycle.
+    """
+    if len(frames) < 2:
+        return None
+    mask = 0
+    index = []
+    for din in frames:
+        if 0x0200 <= din < 0x1800:
+            bit = 1 << (din >> 9)
+            if mask & bit:
+                return None
+            mask |= bit
+            index.append(din >> 9)
+        elif 0 <= din < 0x4000 and _PLAIN_READ[din >> 9]:
+            index.append(12 + (din >> 9))
+        else:
+            return None
+    return operator.itemgetter(*index), mask
+
+
+# the 14-bit two's complement word of a code in -8192..8191, and the same with ND (bit 15) set: list
+# indexing from the end maps a negative code c to 0x4000 + c, its two's complement
+_WORD14 = list(range(0x4000))
+_FRESH14 = [w | 0x8000 for w in _WORD14]
 _NV_FULL = [r.addr >> 1 for r in REGISTERS.values() if r.nv == "nv" and r.access == "rw"]
 _SENSOR_BITS = {"XGYRO": 10, "YGYRO": 11, "ZGYRO": 12, "XACCL": 13, "YACCL": 14, "ZACCL": 15}
 
 GYRO_SELF_TEST_LSB = 723  # at ±300 °/s (ref §4.7): a physical rate, so more LSB at smaller ranges
 ACCEL_SELF_TEST_LSB = 146
 ACCEL_RANGE_G = 10.0  # accelerometer dynamic range (typ.): beyond it the over-range flag is set
+_ACCEL_LIMITS_G = (ACCEL_RANGE_G, -ACCEL_RANGE_G)
 
 
 @dataclass(frozen=True)
@@ -216,6 +252,35 @@ class SimulatedSpiBus:
         sim._catch_up()
         if sim._busy or sim._faults_active:
             return self._transfer_special(frames)
+        plan = _read_plan(tuple(frames))
+        if plan is not None and sim._timing_ok and not sim._status and not sim._nd_all:
+            # a sequence of reads of distinct output and plain registers (the driver's sample set): with
+            # EA clear and the ND of its output registers all set or all clear, frame n + 1 carries
+            # each register's word (with ND when set), which one C-level gather picks from the register
+            # image; the reads clear the ND bits of the registers they read (ref §4.1)
+            gather, mask = plan
+            nd = sim._nd
+            hit = nd & mask
+            if hit == mask:
+                out = [sim._pending, *gather(sim._fresh + sim._regs)]
+                sim._nd = nd ^ mask
+            elif not hit:
+                out = [sim._pending, *gather(sim._out + sim._regs)]
+            else:
+                out = self._transfer_words(frames)
+                plan = None
+            if plan is not None:
+                sim._pending = out.pop()
+        else:
+            out = self._transfer_words(frames)
+        if self.record:
+            t = sim._clock.now_s()
+            self.log.extend((t, d, o, self.speed_hz, self.stall_us) for d, o in zip(frames, out, strict=True))
+        return out
+
+    def _transfer_words(self, frames: Sequence[int]) -> list[int]:
+        """Frame by frame, as `_frame` answers them, with output and plain register reads inlined."""
+        sim = self._sim
         frame = sim._frame
         outw = sim._out
         regs = sim._regs
@@ -251,9 +316,6 @@ class SimulatedSpiBus:
                 timing_ok = sim._timing_ok
         sim._nd = nd
         sim._pending = pending
-        if self.record:
-            t = sim._clock.now_s()
-            self.log.extend((t, d, o, self.speed_hz, self.stall_us) for d, o in zip(frames, out, strict=True))
         return out
 
     def _transfer_special(self, frames: Sequence[int]) -> list[int]:
@@ -357,6 +419,7 @@ class SimulatedAdis16350:
         self._flash[_I_MSC] = 0
         self._regs = [0] * 32
         self._out = [0] * 12
+        self._fresh = [0x8000] * 12  # `_out` with ND set: what a read of each output register returns then
         self._x_slow: list[float] = []
         self._slow_settle = 0
         self._taps = 4
@@ -564,6 +627,7 @@ class SimulatedAdis16350:
         if (1 << m) < MIN_TAPS_FOR_RANGE[rng]:
             self.config_violations += 1
         self.gyro_range_dps = rng
+        self._gyro_limits_dps = (float(rng), -float(rng))
         self._taps = 1 << m
         self._gyro_scale_dps = {300: 0.07326, 150: 0.03663, 75: 0.018315}[rng]
         self._inv_gyro_scale = 1.0 / self._gyro_scale_dps
@@ -764,19 +828,20 @@ class SimulatedAdis16350:
             k = 0
         self._k = k + 1
         self._n_updates += 1
-        nz = self._noise
-        c = self._x_clean
-        x0 = c[0] + nz[0][k]
-        x1 = c[1] + nz[1][k]
-        x2 = c[2] + nz[2][k]
-        x3 = c[3] + nz[3][k]
-        x4 = c[4] + nz[4][k]
-        x5 = c[5] + nz[5][k]
+        c0, c1, c2, c3, c4, c5 = self._x_clean
+        z0, z1, z2, z3, z4, z5 = self._noise
+        x0 = c0 + z0[k]
+        x1 = c1 + z1[k]
+        x2 = c2 + z2[k]
+        x3 = c3 + z3[k]
+        x4 = c4 + z4[k]
+        x5 = c5 + z5[k]
         # over-range: the physical input beyond the specified range (the 14-bit code saturates later)
-        gl = self.gyro_range_dps
-        al = ACCEL_RANGE_G
-        over = (x0 > gl or x0 < -gl or x1 > gl or x1 < -gl or x2 > gl or x2 < -gl
-                or x3 > al or x3 < -al or x4 > al or x4 < -al or x5 > al or x5 < -al)
+        # (float limits, the negative ones precomputed: float-to-float comparisons are the cheap kind)
+        gl, ngl = self._gyro_limits_dps
+        al, nal = _ACCEL_LIMITS_G
+        over = (x0 > gl or x0 < ngl or x1 > gl or x1 < ngl or x2 > gl or x2 < ngl
+                or x3 > al or x3 < nal or x4 > al or x4 < nal or x5 > al or x5 < nal)
         n = self._taps
         if n > 1:
             # the Bartlett FIR as two cascaded N-boxcars with running sums (one ring per channel and
@@ -868,27 +933,44 @@ class SimulatedAdis16350:
             ps[1] += y1_
             ps[2] += y2
             self._pa_n += 1
-        out = self._out
+        # to the nearest code, half away from zero (floor of a non-negative number is its int()),
+        # saturated to 14 bits; the word is the code's 14-bit two's complement (ref §4.2), looked up
+        # (a negative code indexes from the end: -1 -> 0x3FFF) with and without ND
+        floor = math.floor
+        word, fresh_word = _WORD14, _FRESH14
+        out, fresh = self._out, self._fresh
         ig = self._inv_gyro_scale
-        off = self._off_lsb
-        q = y0 * ig + off[0]
-        code = int(q + 0.5) if q >= 0.0 else -int(0.5 - q)
-        out[2] = (8191 if code > 8191 else -8192 if code < -8192 else code) & 0x3FFF
-        q = y1_ * ig + off[1]
-        code = int(q + 0.5) if q >= 0.0 else -int(0.5 - q)
-        out[3] = (8191 if code > 8191 else -8192 if code < -8192 else code) & 0x3FFF
-        q = y2 * ig + off[2]
-        code = int(q + 0.5) if q >= 0.0 else -int(0.5 - q)
-        out[4] = (8191 if code > 8191 else -8192 if code < -8192 else code) & 0x3FFF
-        q = y3 * _INV_ACCEL_SCALE + off[3]
-        code = int(q + 0.5) if q >= 0.0 else -int(0.5 - q)
-        out[5] = (8191 if code > 8191 else -8192 if code < -8192 else code) & 0x3FFF
-        q = y4 * _INV_ACCEL_SCALE + off[4]
-        code = int(q + 0.5) if q >= 0.0 else -int(0.5 - q)
-        out[6] = (8191 if code > 8191 else -8192 if code < -8192 else code) & 0x3FFF
-        q = y5 * _INV_ACCEL_SCALE + off[5]
-        code = int(q + 0.5) if q >= 0.0 else -int(0.5 - q)
-        out[7] = (8191 if code > 8191 else -8192 if code < -8192 else code) & 0x3FFF
+        f0, f1, f2, f3, f4, f5 = self._off_lsb
+        q = y0 * ig + f0
+        code = floor(q + 0.5) if q >= 0.0 else -floor(0.5 - q)
+        code = 8191 if code > 8191 else -8192 if code < -8192 else code
+        out[2] = word[code]
+        fresh[2] = fresh_word[code]
+        q = y1_ * ig + f1
+        code = floor(q + 0.5) if q >= 0.0 else -floor(0.5 - q)
+        code = 8191 if code > 8191 else -8192 if code < -8192 else code
+        out[3] = word[code]
+        fresh[3] = fresh_word[code]
+        q = y2 * ig + f2
+        code = floor(q + 0.5) if q >= 0.0 else -floor(0.5 - q)
+        code = 8191 if code > 8191 else -8192 if code < -8192 else code
+        out[4] = word[code]
+        fresh[4] = fresh_word[code]
+        q = y3 * _INV_ACCEL_SCALE + f3
+        code = floor(q + 0.5) if q >= 0.0 else -floor(0.5 - q)
+        code = 8191 if code > 8191 else -8192 if code < -8192 else code
+        out[5] = word[code]
+        fresh[5] = fresh_word[code]
+        q = y4 * _INV_ACCEL_SCALE + f4
+        code = floor(q + 0.5) if q >= 0.0 else -floor(0.5 - q)
+        code = 8191 if code > 8191 else -8192 if code < -8192 else code
+        out[6] = word[code]
+        fresh[6] = fresh_word[code]
+        q = y5 * _INV_ACCEL_SCALE + f5
+        code = floor(q + 0.5) if q >= 0.0 else -floor(0.5 - q)
+        code = 8191 if code > 8191 else -8192 if code < -8192 else code
+        out[7] = word[code]
+        fresh[7] = fresh_word[code]
         sy = self._slow_y
         # temperatures, supply, AUX: their words change only with their filtered inputs (or after stuck
         # words overwrote them)
@@ -905,11 +987,14 @@ class SimulatedAdis16350:
                 self._slow_words[4] = 4095 if code > 4095 else code if code > 0 else 0
             w = self._slow_words
             out[8], out[9], out[10], out[1], out[11] = w[0], w[1], w[2], w[3], w[4]
+            fresh[8], fresh[9], fresh[10], fresh[1], fresh[11] = (
+                w[0] | 0x8000, w[1] | 0x8000, w[2] | 0x8000, w[3] | 0x8000, w[4] | 0x8000)
             self._slow_overwritten = False
         f = self._faults
         if f.stuck:
-            for idx, word in f.stuck.items():
-                out[idx] = word
+            for idx, stuck_word in f.stuck.items():
+                out[idx] = stuck_word
+                fresh[idx] = stuck_word | 0x8000
             self._slow_overwritten = True
         # supply (bits 1:0) and over-range (bit 4) follow the condition; the rest stay latched
         self._status = (self._status & ~0x0013) | self._cond_supply | (0x0010 if over else 0) | f.status_bits
