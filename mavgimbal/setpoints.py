@@ -253,7 +253,7 @@ class SetpointShaper:
         self.yaw_frame = YawFrame.VEHICLE
         self._initialized = True
 
-    def update(self, sp: GimbalSetpoint, now_s: float, dt_s: float, *, camera_pitch_rad: float,
+    def update(self, sp: GimbalSetpoint, now_s: float, dt_s: float, camera_pitch_rad: float,
                camera_yaw_vehicle_rad: float, frame_pitch_rad: float, frame_yaw_rad: float,
                heading_rad: float | None, heading_rate_rad_s: float | None = None) -> None:
         """Advance the references by one cycle of `dt_s` towards `sp`.

@@ -58,7 +58,6 @@ from typing import Any
 
 from mavgimbal import estimation, kinematics, setpoints
 from mavgimbal.estimation import AttitudeEstimator
-from mavgimbal.kinematics import inv_cos_limited
 from mavgimbal.motors import MotorCommand, MotorState
 from mavgimbal.rotations import mul_vec, quat_to_matrix, rot_x, rot_y, wrap_pi
 from mavgimbal.schema import ConfigError, Key, Section
@@ -87,6 +86,12 @@ _DOWN_M_S2 = -GRAVITY_M_S2  # specific force of a level sensor at rest, along it
 _GAP_S = 10.0 * SAMPLE_PERIOD_S  # a longer interval between samples is a gap in the data, not a period
 # enum members read every cycle, as module constants (through the class, a descriptor call in CPython 3.11)
 _EARTH, _DRIVE = YawFrame.EARTH, MotorState.DRIVE
+_PI, _TWO_PI = math.pi, 2.0 * math.pi  # wrap_pi's, written out in `update`
+_COS_MIN = kinematics.DEFAULT_COS_MIN  # inv_cos_limited's band, written out in `update`
+_COS_MIN2 = _COS_MIN * _COS_MIN
+# a MotorCommand built as its NamedTuple __new__ builds it (tuple.__new__ of the class on the values),
+# without that Python-level call: once per control cycle
+_new_command = tuple.__new__
 
 # The control gains, one set per axis (the axes carry different inertia; `mavgimbal tune` sets each on
 # its own identified plant): (key after the axis prefix, default, doc, max). The defaults are the ODrive's
@@ -238,14 +243,12 @@ class Stabilizer:
         self._carrier_t: float | None = None
         self._carrier_rates: tuple[float, float, float] | None = None
         self._rates_t: float | None = None  # when the rates last changed
-        self._carrier_rate_dot = (0.0, 0.0, 0.0)  # angular acceleration at the current sample
         self._carrier_mid_rate_dot = (0.0, 0.0, 0.0)
         self._carrier_jerk = (0.0, 0.0, 0.0)
         self._carrier_rate_dot_ok = False
         self._half_interval_s = 0.0
         self._carrier_d0 = (0.0, 0.0, 0.0)  # the rates' derivative at the message time (below)
         self._recent_horizon_s = _EXTRAPOLATE_S  # rates older than this are not recent
-        self._rates_recent = False  # the rates are recent enough for the lever-arm correction
         self._acc_short: tuple[float, float, float] = (0.0, 0.0, -GRAVITY_M_S2)  # accelerometer, 40 ms low-pass
         self._carrier_m: kinematics.Mat3 | None = None
         self._carrier_heading_msg = 0.0
@@ -271,8 +274,8 @@ class Stabilizer:
         self._i_limit = r(p.integrator_limit_dps)
         self._max_rate = r(p.max_rate_dps)
         self._max_joint_rate = r(p.max_joint_rate_dps)
-        self._pitch_lim = (r(p.pitch_min_deg), r(p.pitch_max_deg))
-        self._yaw_lim = (-math.inf, math.inf) if p.yaw_continuous else (r(p.yaw_min_deg), r(p.yaw_max_deg))
+        self._pitch_lo, self._pitch_hi = r(p.pitch_min_deg), r(p.pitch_max_deg)
+        self._yaw_lo, self._yaw_hi = (-math.inf, math.inf) if p.yaw_continuous else (r(p.yaw_min_deg), r(p.yaw_max_deg))
         self._lever = lever if any(lever) else None
         self._feedforward = p.feedforward
         self._divisor = p.control_divisor
@@ -306,87 +309,59 @@ class Stabilizer:
 
     # ------------------------------------------------------------ carrier
 
-    def _fuse_carrier(self, carrier: CarrierState | None, now_s: float) -> tuple[float, float, float] | None:
-        """Carrier body rates at `now_s` (extrapolated from their timestamp), None when stale or unknown.
-
-        Sets `fresh` and `heading_rad` (None when stale) as a side effect.
-        """
-        if carrier is None:
-            self.fresh = False
-            self.heading_rad = None
-            return None
-        if carrier.t_s != self._carrier_t:
-            # a new message: the attitude matrix and heading rate, once per message
-            self._carrier_t = carrier.t_s
-            self._carrier_m = quat_to_matrix(carrier.q_earth_body)
-            self._carrier_heading_msg = math.atan2(self._carrier_m[1][0], self._carrier_m[0][0])
-            hr = carrier.heading_rate_rad_s
-            self._heading_rate = hr if math.isfinite(hr) else 0.0
-            n = carrier.rate_body_rad_s
-            if not (math.isfinite(n[0]) and math.isfinite(n[1]) and math.isfinite(n[2])):
-                # body rates unknown (AUTOPILOT_STATE_FOR_GIMBAL_DEVICE alone carries none): attitude and
-                # heading are still used, feedforward and the lever-arm correction are not
-                self._carrier_rates = None
-                self._rates_t = None
+    def _carrier_message(self, carrier: CarrierState) -> None:
+        """A new autopilot message: its attitude matrix and heading rate, and its rates' derivatives (the
+        rate of change from the previous rates, valid half an interval back, and its own change, the
+        jerk), once per message; `update` extrapolates them to each sample."""
+        self._carrier_t = carrier.t_s
+        self._carrier_m = quat_to_matrix(carrier.q_earth_body)
+        self._carrier_heading_msg = math.atan2(self._carrier_m[1][0], self._carrier_m[0][0])
+        hr = carrier.heading_rate_rad_s
+        self._heading_rate = hr if math.isfinite(hr) else 0.0
+        n = carrier.rate_body_rad_s
+        if not (math.isfinite(n[0]) and math.isfinite(n[1]) and math.isfinite(n[2])):
+            # body rates unknown (AUTOPILOT_STATE_FOR_GIMBAL_DEVICE alone carries none): attitude and
+            # heading are still used, feedforward and the lever-arm correction are not
+            self._carrier_rates = None
+            self._rates_t = None
+            self._carrier_rate_dot_ok = False
+        elif n != self._carrier_rates:
+            # new rates (AUTOPILOT_STATE_FOR_GIMBAL_DEVICE repeats ATTITUDE's, those are not new): rate
+            # of change from the previous rates (valid half an interval back) and its own change (jerk)
+            interval = carrier.t_s - self._rates_t if self._rates_t is not None else -1.0
+            if 0.002 < interval < 0.2:
+                inv = 1.0 / interval
+                o = self._carrier_rates
+                rd = ((n[0] - o[0]) * inv, (n[1] - o[1]) * inv, (n[2] - o[2]) * inv)
+                if self._carrier_rate_dot_ok:
+                    od = self._carrier_mid_rate_dot
+                    self._carrier_jerk = ((rd[0] - od[0]) * inv, (rd[1] - od[1]) * inv,
+                                          (rd[2] - od[2]) * inv)
+                self._carrier_mid_rate_dot = rd
+                self._carrier_rate_dot_ok = True
+                self._half_interval_s = 0.5 * interval
+            else:
+                self._carrier_mid_rate_dot = self._carrier_jerk = (0.0, 0.0, 0.0)
                 self._carrier_rate_dot_ok = False
-            elif n != self._carrier_rates:
-                # new rates (AUTOPILOT_STATE_FOR_GIMBAL_DEVICE repeats ATTITUDE's, those are not new): rate
-                # of change from the previous rates (valid half an interval back) and its own change (jerk)
-                interval = carrier.t_s - self._rates_t if self._rates_t is not None else -1.0
-                if 0.002 < interval < 0.2:
-                    inv = 1.0 / interval
-                    o = self._carrier_rates
-                    rd = ((n[0] - o[0]) * inv, (n[1] - o[1]) * inv, (n[2] - o[2]) * inv)
-                    if self._carrier_rate_dot_ok:
-                        od = self._carrier_mid_rate_dot
-                        self._carrier_jerk = ((rd[0] - od[0]) * inv, (rd[1] - od[1]) * inv,
-                                              (rd[2] - od[2]) * inv)
-                    self._carrier_mid_rate_dot = rd
-                    self._carrier_rate_dot_ok = True
-                    self._half_interval_s = 0.5 * interval
-                else:
-                    self._carrier_mid_rate_dot = self._carrier_jerk = (0.0, 0.0, 0.0)
-                    self._carrier_rate_dot_ok = False
-                    self._half_interval_s = 0.0
-                self._carrier_rates = n
-                self._rates_t = carrier.t_s
-                # per message: ω̇ at the message time is the mid-interval difference moved forward by half
-                # an interval; the lever-arm correction's horizon (below)
-                d, j, h = self._carrier_mid_rate_dot, self._carrier_jerk, self._half_interval_s
-                self._carrier_d0 = (d[0] + j[0] * h, d[1] + j[1] * h, d[2] + j[2] * h)
-                self._recent_horizon_s = max(_EXTRAPOLATE_S, 3.0 * h)
-        self.fresh = True
-        age = now_s - carrier.t_s
-        if age < 0.0:
-            age = 0.0
-        elif age > _EXTRAPOLATE_S:
-            age = _EXTRAPOLATE_S  # extrapolate over at most a few message periods
-        self.heading_rad = wrap_pi(carrier.heading_rad + self._heading_rate * age)
-        if self._carrier_rates is None:
-            return None
-        # the lever-arm correction needs the angular acceleration *now*: from a message older than the
-        # extrapolation horizon (or one and a half message intervals, for a slow stream) it would hold a
-        # past value, a constant error that the estimator's low-pass keeps, while the sway's own
-        # acceleration, left in, averages out
-        self._rates_recent = now_s - carrier.t_s <= self._recent_horizon_s
-        age = now_s - (self._rates_t if self._rates_t is not None else carrier.t_s)
-        if age < 0.0:
-            age = 0.0
-        elif age > _EXTRAPOLATE_S:
-            age = _EXTRAPOLATE_S
-        # second-order extrapolation to now: ω(now) = ω + ω̇·age + ½·jerk·age², with ω̇ at the message
-        # time (`_carrier_d0`)
-        r0, r1, r2 = self._carrier_rates
-        d0, d1, d2 = self._carrier_d0
-        j0, j1, j2 = self._carrier_jerk
-        self._carrier_rate_dot = (d0 + j0 * age, d1 + j1 * age, d2 + j2 * age)
-        a2 = 0.5 * age * age
-        return (r0 + d0 * age + j0 * a2, r1 + d1 * age + j1 * a2, r2 + d2 * age + j2 * a2)
+                self._half_interval_s = 0.0
+            self._carrier_rates = n
+            self._rates_t = carrier.t_s
+            # per message: ω̇ at the message time is the mid-interval difference moved forward by half
+            # an interval; the lever-arm correction's horizon (below)
+            d, j, h = self._carrier_mid_rate_dot, self._carrier_jerk, self._half_interval_s
+            self._carrier_d0 = (d[0] + j[0] * h, d[1] + j[1] * h, d[2] + j[2] * h)
+            self._recent_horizon_s = max(_EXTRAPOLATE_S, 3.0 * h)
 
     # ------------------------------------------------------------ the cycle
 
     def update(self, sample: ImuSample, setpoint: GimbalSetpoint, carrier: CarrierState | None,
                joints_rad: tuple[float, float] | None) -> MotorCommand:
+        """One IMU sample through the steps of the module doc; the motor command.
+
+        Runs every sample: the helpers of the per-sample steps are written out here (the carrier's
+        extrapolation, `rotations.wrap_pi` as ``(a + π) % 2π − π``, `kinematics.inv_cos_limited`), and
+        the values passed between the steps are locals, not tuples.
+        """
         now = sample.t_s
         last = self._last_t
         if last is None:
@@ -395,21 +370,59 @@ class Stabilizer:
             dt = now - last
             dt = 1e-4 if dt < 1e-4 else 0.05 if dt > 0.05 else dt
         self._last_t = now
-        carrier_rates = self._fuse_carrier(carrier, now)
-        heading = self.heading_rad
+
+        # ---- carrier fusion: the carrier's body rates (w0, w1, w2) and angular acceleration (al0, al1,
+        # al2) at this sample, extrapolated from the message's time; `fresh` and `heading_rad` (None
+        # when stale)
+        has_rates = recent = False
+        if carrier is None:
+            self.fresh = False
+            self.heading_rad = heading = None
+        else:
+            t_msg = carrier.t_s
+            if t_msg != self._carrier_t:
+                self._carrier_message(carrier)
+            self.fresh = True
+            age = now - t_msg
+            if age < 0.0:
+                age = 0.0
+            elif age > _EXTRAPOLATE_S:
+                age = _EXTRAPOLATE_S  # extrapolate over at most a few message periods
+            self.heading_rad = heading = (carrier.heading_rad + self._heading_rate * age + _PI) % _TWO_PI - _PI
+            rates = self._carrier_rates
+            if rates is not None:
+                has_rates = True
+                # the lever-arm correction needs the angular acceleration *now*: from a message older than
+                # the extrapolation horizon (or one and a half message intervals, for a slow stream) it
+                # would hold a past value, a constant error that the estimator's low-pass keeps, while the
+                # sway's own acceleration, left in, averages out
+                recent = now - t_msg <= self._recent_horizon_s
+                age = now - (self._rates_t if self._rates_t is not None else t_msg)
+                if age < 0.0:
+                    age = 0.0
+                elif age > _EXTRAPOLATE_S:
+                    age = _EXTRAPOLATE_S
+                # second-order extrapolation to now: ω(now) = ω + ω̇·age + ½·jerk·age², with ω̇ at the
+                # message time (`_carrier_d0`)
+                r0, r1, r2 = rates
+                d0, d1, d2 = self._carrier_d0
+                j0, j1, j2 = self._carrier_jerk
+                al0, al1, al2 = d0 + j0 * age, d1 + j1 * age, d2 + j2 * age
+                h2 = 0.5 * age * age
+                w0, w1, w2 = r0 + d0 * age + j0 * h2, r1 + d1 * age + j1 * h2, r2 + d2 * age + j2 * h2
+
         acc = sample.accel_m_s2
         jp0, jy0 = joints_rad if joints_rad is not None else self.joints_rad
         lever_done = False  # the lever arm's acceleration was removed (then cp_.. are the joints' trig)
-        if carrier_rates is not None and self._lever is not None and self._rates_recent:
+        lever = self._lever
+        if has_rates and lever is not None and recent:
             # the IMU sits away from the carrier's rotation centre: remove α×r + ω×(ω×r) (carrier axes,
             # rotated into the pitch frame) so the accelerometer sees gravity, not the carrier's rotation
-            rx, ry, rz = self._lever
-            w0, w1, w2 = carrier_rates
-            a0, a1, a2 = self._carrier_rate_dot
+            rx, ry, rz = lever
             c0, c1, c2 = w1 * rz - w2 * ry, w2 * rx - w0 * rz, w0 * ry - w1 * rx
-            vx = a1 * rz - a2 * ry + w1 * c2 - w2 * c1
-            vy = a2 * rx - a0 * rz + w2 * c0 - w0 * c2
-            vz = a0 * ry - a1 * rx + w0 * c1 - w1 * c0
+            vx = al1 * rz - al2 * ry + w1 * c2 - w2 * c1
+            vy = al2 * rx - al0 * rz + w2 * c0 - w0 * c2
+            vz = al0 * ry - al1 * rx + w0 * c1 - w1 * c0
             cy_, sy_ = math.cos(jy0), math.sin(jy0)
             cp_, sp_ = math.cos(jp0), math.sin(jp0)
             lever_done = True
@@ -417,7 +430,7 @@ class Stabilizer:
             f0, f1, f2 = acc
             acc = (f0 - (cp_ * hx - sp_ * vz), f1 - hy, f2 - (sp_ * hx + cp_ * vz))
         w_ref = self._vehicle_tilt_weight
-        if w_ref > 0.0 and joints_rad is not None and carrier_rates is not None and self._rates_recent:
+        if w_ref > 0.0 and joints_rad is not None and has_rates and recent:
             # a second vertical: the autopilot's (its attitude, turned forward by its rates over the
             # message's age), carried through the encoders' joint angles into the pitch frame, as the
             # specific force a sensor at rest there would read. Blended into the accelerometer, it
@@ -425,14 +438,12 @@ class Stabilizer:
             # mg/sqrt(Hz), 0.7 mg in-run; 1 mg tilts the vertical by 0.057°) by the autopilot's own
             # attitude error, which is independent of it; the gyro still carries everything fast
             gx, gy, gz = self._carrier_m[2]
-            age = now - self._carrier_t
+            age = now - t_msg
             if age > 0.0:
                 # turned by the mean rate since the message: the message's rates and the extrapolated
-                r0, r1, r2 = self._carrier_rates
-                w0, w1, w2 = carrier_rates
-                w0, w1, w2 = 0.5 * (w0 + r0), 0.5 * (w1 + r1), 0.5 * (w2 + r2)
-                gx, gy, gz = (gx - (w1 * gz - w2 * gy) * age, gy - (w2 * gx - w0 * gz) * age,
-                              gz - (w0 * gy - w1 * gx) * age)
+                m0, m1, m2 = 0.5 * (w0 + r0), 0.5 * (w1 + r1), 0.5 * (w2 + r2)
+                gx, gy, gz = (gx - (m1 * gz - m2 * gy) * age, gy - (m2 * gx - m0 * gz) * age,
+                              gz - (m0 * gy - m1 * gx) * age)
             if not lever_done:
                 cy_, sy_, cp_, sp_ = math.cos(jy0), math.sin(jy0), math.cos(jp0), math.sin(jp0)
             hx, hy = cy_ * gx + sy_ * gy, -sy_ * gx + cy_ * gy
@@ -454,7 +465,7 @@ class Stabilizer:
         else:
             self._acc_short = acc
         est = self.attitude
-        if not lever_done and self._lever is not None:
+        if not lever_done and lever is not None:
             est.motion_uncompensated()  # no recent carrier rates: the lever arm's acceleration stays in `acc`
         est.update(sample.gyro_rad_s, acc, dt)
         roll, pitch = est.roll_rad, est.pitch_rad
@@ -489,13 +500,13 @@ class Stabilizer:
             (m00, m01, m02), (m10, m11, m12), _ = m
             yaw_los = math.atan2(m10 * bx + m11 * by + m12 * bz, m00 * bx + m01 * by + m02 * bz)
             # the matrix is the message's; the vehicle has turned by heading-rate · age since
-            yaw_earth = wrap_pi(yaw_los + heading - self._carrier_heading_msg)
+            yaw_earth = (yaw_los + heading - self._carrier_heading_msg + _PI) % _TWO_PI - _PI
             self.camera_yaw_earth_rad = yaw_earth
-            self.camera_yaw_vehicle_rad = wrap_pi(yaw_earth - heading)
+            self.camera_yaw_vehicle_rad = yaw_vehicle = (yaw_earth - heading + _PI) % _TWO_PI - _PI
             self._yaw_earth_known = True
         else:
             self.camera_yaw_earth_rad = wrap_pi(self.camera_yaw_earth_rad + yaw_rate_cam * dt)
-            self.camera_yaw_vehicle_rad = jy
+            self.camera_yaw_vehicle_rad = yaw_vehicle = jy
 
         self._cycle += 1
         div = self._divisor
@@ -509,9 +520,8 @@ class Stabilizer:
             self._i_y = self._i_z = 0.0
 
         sh = self.shaper
-        sh.update(setpoint, now, dtc, camera_pitch_rad=pitch, camera_yaw_vehicle_rad=self.camera_yaw_vehicle_rad,
-                  frame_pitch_rad=jp, frame_yaw_rad=jy, heading_rad=heading,
-                  heading_rate_rad_s=self._heading_rate if heading is not None else None)
+        heading_rate = self._heading_rate if heading is not None else None
+        sh.update(setpoint, now, dtc, pitch, yaw_vehicle, jp, jy, heading, heading_rate)
         if not sh.stabilize:
             self._cmd = self._retract(jp, jy)
             return self._cmd
@@ -522,11 +532,12 @@ class Stabilizer:
         ref_p, ref_yaw = sh.pitch_ref, sh.yaw_ref
         pitch_rate_ref = ref_p.rate_rad_s + self._ka_p * (ref_p.angle_rad - pitch)
         if sh.yaw_frame is _EARTH:
-            yaw_rate_ref = ref_yaw.rate_rad_s + self._ka_y * wrap_pi(ref_yaw.angle_rad - self.camera_yaw_earth_rad)
+            yaw_rate_ref = ref_yaw.rate_rad_s + self._ka_y * (
+                (ref_yaw.angle_rad - self.camera_yaw_earth_rad + _PI) % _TWO_PI - _PI)
         else:
             # follow: the vehicle's own yaw rate (when known) plus the shaped motion relative to it
-            yaw_rate_ref = ref_yaw.rate_rad_s + (self._heading_rate if heading is not None else 0.0) \
-                + self._ka_y * wrap_pi(ref_yaw.angle_rad - self.camera_yaw_vehicle_rad)
+            yaw_rate_ref = ref_yaw.rate_rad_s + (heading_rate if heading is not None else 0.0) \
+                + self._ka_y * ((ref_yaw.angle_rad - yaw_vehicle + _PI) % _TWO_PI - _PI)
         m = self._max_rate
         pitch_rate_ref = m if pitch_rate_ref > m else -m if pitch_rate_ref < -m else pitch_rate_ref
         yaw_rate_ref = m if yaw_rate_ref > m else -m if yaw_rate_ref < -m else yaw_rate_ref
@@ -537,21 +548,18 @@ class Stabilizer:
         ref_z = -sr * pitch_rate_ref + cr * cyaw
         e_y = ref_y - wy
         e_z = ref_z - wz
-        inv_c = inv_cos_limited(cjp)
+        inv_c = 1.0 / cjp if cjp >= _COS_MIN or cjp <= -_COS_MIN else cjp / _COS_MIN2  # (inv_cos_limited)
         ff_p = ff_y = 0.0
-        if carrier_rates is not None and self._feedforward:
+        if has_rates and self._feedforward:
             # eq. 15-16 (kinematics.feedforward_joint_rates, inlined on the joint trig above)
-            cp0, cq0, cr0 = carrier_rates
-            ff_p = cp0 * sjy - cq0 * cjy
-            ff_y = -cr0 - sjp * inv_c * (cp0 * cjy + cq0 * sjy)
+            ff_p = w0 * sjy - w1 * cjy
+            ff_y = -w2 - sjp * inv_c * (w0 * cjy + w1 * sjy)
         cmd_p = ff_p + ref_y + self._kp_p * e_y + self._i_y
         cmd_y = ff_y + (ref_z + self._kp_y * e_z + self._i_z) * inv_c
 
         # ---- limits and anti-windup
-        lo, hi = self._pitch_lim
-        push_p = (jp >= hi and cmd_p > 0.0) or (jp <= lo and cmd_p < 0.0)
-        lo, hi = self._yaw_lim
-        push_y = (jy >= hi and cmd_y > 0.0) or (jy <= lo and cmd_y < 0.0)
+        push_p = (jp >= self._pitch_hi and cmd_p > 0.0) or (jp <= self._pitch_lo and cmd_p < 0.0)
+        push_y = (jy >= self._yaw_hi and cmd_y > 0.0) or (jy <= self._yaw_lo and cmd_y < 0.0)
         jm = self._max_joint_rate
         sat_p = push_p or abs(cmd_p) > jm
         sat_y = push_y or abs(cmd_y) > jm
@@ -575,8 +583,8 @@ class Stabilizer:
         self.at_yaw_limit = sh.at_yaw_limit or push_y
         if joints_rad is None:
             self._joint_yaw_est += cmd_y * dtc
-        self._cmd = MotorCommand(_DRIVE, cmd_p, cmd_y)
-        return self._cmd
+        self._cmd = cmd = _new_command(MotorCommand, (_DRIVE, cmd_p, cmd_y))
+        return cmd
 
     def _retract(self, jp: float, jy: float) -> MotorCommand:
         """Joint-space move to the retract angles (no stabilization), then motors off."""

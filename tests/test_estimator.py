@@ -326,6 +326,28 @@ def test_tilt_diagnostics_report_gate_and_bias():
     assert abs(est.pitch_rad) < 0.5 * DEG  # the push did not tilt the estimate
 
 
+
+@pytest.mark.parametrize("kind", ["tilt", "gimbal"])
+def test_tilt_update_steps_equal_the_rotation_helpers(kind):
+    """The strapdown step and the pitch/roll written out in the filter are exactly (bit for bit)
+    `rotations.quat_integrate` and `quat_to_pitch_roll`, for rates from none to fast."""
+    from mavgimbal.rotations import quat_integrate
+
+    rng = np.random.default_rng(SEED)
+    est = make_estimator(kind)
+    dt = 1 / 819.2
+    for i in range(3000):
+        scale = (0.0, 1e-13, 0.01, 1.0, 4.0)[i % 5]  # 1e-13 rad/s: below the step's 1e-12 threshold
+        gyr = tuple(float(x) for x in scale * rng.standard_normal(3))
+        acc = tuple(float(x) for x in (0.0, 0.0, -GRAVITY_M_S2) + 0.5 * rng.standard_normal(3))
+        q0, b = est.qg, est.bias_rad_s
+        est.update(gyr, acc, dt)
+        if i:  # (the first sample initialises the attitude)
+            assert est.qg == quat_integrate(q0, gyr[0] - b[0], gyr[1] - b[1], gyr[2] - b[2], dt)
+            assert est.rate_rad_s == (gyr[0] - b[0], gyr[1] - b[1], gyr[2] - b[2])
+        assert (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion)
+
+
 # ---------------------------------------------------------------- the paper's relations
 
 

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+import random
 
 import pytest
 
 from mavgimbal import config, kinematics
-from mavgimbal.motors import MotorState, with_backend_gains
-from mavgimbal.rotations import euler_to_quat
+from mavgimbal.motors import MotorCommand, MotorState, with_backend_gains
+from mavgimbal.rotations import euler_to_quat, wrap_pi
 from mavgimbal.stabilizer import CONFIG, Stabilizer, StabilizerParams
 from mavgimbal.types import (
     GRAVITY_M_S2,
@@ -75,6 +76,30 @@ def test_feedforward_is_eq_15_16_of_the_time_aligned_carrier_rates():
     cmd = st.update(sample(1.015 + DT), HOLD, repeat, joints)
     expected = kinematics.feedforward_joint_rates((0.0, 0.2 + 5.0 * (0.015 + DT), 0.2), joints[1], joints[0])
     assert (cmd.pitch_joint_rate_rad_s, cmd.yaw_joint_rate_rad_s) == pytest.approx(expected, rel=1e-6)
+
+
+
+def test_the_cycle_written_out_equals_the_helpers():
+    """What `update` writes out for speed is the helpers it stands for, bit for bit: `wrap_pi` of the
+    heading and camera yaws, `inv_cos_limited` in the heading joint's feedforward, a MotorCommand."""
+    st = open_loop(feedforward=True)
+    rng = random.Random(7)
+    rates = (0.15, -0.1, 0.2)
+    for i in range(400):
+        t = 1.0 + i * DT
+        heading = rng.uniform(-4.0, 4.0)  # (beyond ±π: wrapped)
+        joints = (rng.uniform(-1.56, 0.5), rng.uniform(-2.7, 2.7))  # within the limits; down to 89.4°: the band
+        cmd = st.update(sample(t), HOLD, carrier(t - 0.004, rates, heading=heading), joints)
+        assert type(cmd) is MotorCommand and cmd.state is MotorState.DRIVE
+        assert cmd == MotorCommand(MotorState.DRIVE, cmd.pitch_joint_rate_rad_s, cmd.yaw_joint_rate_rad_s)
+        assert st.heading_rad == wrap_pi(heading + 0.0 * 0.004)
+        assert st.camera_yaw_vehicle_rad == wrap_pi(st.camera_yaw_earth_rad - st.heading_rad)
+        assert -math.pi <= st.camera_yaw_vehicle_rad < math.pi
+        if i:  # the rates steady since the first message: the feedforward is eq. 15-16 of them
+            jp, jy = joints
+            ff_y = -rates[2] - math.sin(jp) * kinematics.inv_cos_limited(math.cos(jp)) * (
+                rates[0] * math.cos(jy) + rates[1] * math.sin(jy))
+            assert cmd.yaw_joint_rate_rad_s == pytest.approx(ff_y, rel=1e-12, abs=1e-12)
 
 
 def test_the_lever_arm_is_corrected_only_from_recent_carrier_rates():

@@ -6,12 +6,12 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from mavgimbal.estimation.common import DEG, EstimatorBase, G, quat_to_pitch_roll
-from mavgimbal.rotations import quat_integrate
+from mavgimbal.estimation.common import DEG, EstimatorBase, G
 from mavgimbal.schema import Key, Section, validate
 
 _SQRT2 = math.sqrt(2.0)
 _TWO_PI = 2.0 * math.pi
+_FREE_FALL2_M2_S4 = 0.01 * G * G  # |a|² below (0.1 g)²: free fall, no direction in the sample
 
 CONFIG: Section = {
     "tau_acc_s": Key(3.0, "time constant of the inertial-frame accelerometer low-pass that defines "
@@ -210,7 +210,10 @@ class TiltEstimator(EstimatorBase):
         gw, gx, gy, gz = qg
         w, x, y, z = q = (aw * gw - ax * gx - ay * gy - az * gz, aw * gx + ax * gw + ay * gz - az * gy,
                           aw * gy - ax * gz + ay * gw + az * gx, aw * gz + ax * gy - ay * gx + az * gw)
-        pitch, roll = quat_to_pitch_roll(w, x, y, z)
+        # Z-Y-X pitch and roll (`common.quat_to_pitch_roll`, written out: every sample)
+        sp = 2.0 * (w * y - x * z)
+        sp = 1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp)
+        pitch, roll = math.asin(sp), math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         out = self._out_cache = (qa, qg, q, pitch, roll)
         return out
 
@@ -334,62 +337,16 @@ class TiltEstimator(EstimatorBase):
             self._ramp_over = True
 
     def update(self, gyr_rad_s: Sequence[float], acc_m_s2: Sequence[float], dt_s: float) -> None:
-        """One sample: strapdown step, rest detection, gate, gravity filter, inclination and bias."""
-        self.samples += 1
-        s = self._inputs(gyr_rad_s, acc_m_s2, dt_s)
-        if s is None:
-            return
-        gx, gy, gz, ax, ay, az, acc_ok, dt = s
-        rest_on = self._rest_on
-        if rest_on:
-            self._rest_gyro(gx, gy, gz)
-        # strapdown step with the bias-corrected rate (exact for a constant rate over dt)
-        wx, wy, wz = gx - self.bx, gy - self.by, gz - self.bz
-        self.rate_rad_s = (wx, wy, wz)
-        w2 = wx * wx + wy * wy + wz * wz
-        self.qg = qg = quat_integrate(self.qg, wx, wy, wz, dt)
-        if not acc_ok:
-            self.accepted = False
-            self.reason = "invalid_acc"
-            self.rest = False
-            self._t_rest = 0.0
-            self.invalid_samples += 1
-            return
-        # the accelerometer in the ``qg`` frame (v' = v + w t + u x t, t = 2 u x v) and its short low-pass
-        qw, qx, qy, qz = qg
-        tx = 2.0 * (qy * az - qz * ay)
-        ty = 2.0 * (qz * ax - qx * az)
-        tz = 2.0 * (qx * ay - qy * ax)
-        ex = ax + qw * tx + qy * tz - qz * ty
-        ey = ay + qw * ty + qz * tx - qx * tz
-        ez = az + qw * tz + qx * ty - qy * tx
-        kf = self._k_fast
-        ux, uy, uz = self._af
-        self._af = (ux + kf * (ex - ux), uy + kf * (ey - uy), uz + kf * (ez - uz))
-        if rest_on:
-            self._rest_acc(ex, ey, ez)
-            rest = self._detect_rest(dt)
-        else:
-            rest = False
-        startup, k, accepted, reason = self._gate(dt, w2, rest)
-        # (|a|² for the start-up stage's free-fall test, read only then)
-        self._filter_gravity(ex, ey, ez, ax * ax + ay * ay + az * az if startup else 0.0, startup, k, accepted)
-        self._correct_inclination(reason, w2)
-        if rest:
-            self._learn_bias_at_rest(dt)
-        c = self._bclip
-        bx, by, bz = self.bx, self.by, self.bz
-        self.bx = c if bx > c else (-c if bx < -c else bx)
-        self.by = c if by > c else (-c if by < -c else by)
-        self.bz = c if bz > c else (-c if bz < -c else bz)
+        """One sample: strapdown step, rest detection, gate, gravity filter, inclination and bias.
 
-    def _inputs(self, gyr_rad_s: Sequence[float], acc_m_s2: Sequence[float], dt_s: float,
-                ) -> tuple[float, float, float, float, float, float, bool, float] | None:
-        """Checked sample (no exception, no NaN may get into the state), or None when nothing to do.
-
-        One range test per vector passes a finite, unsaturated sample (the common case; NaN fails it);
-        only a gyro sample that fails it is then told apart: not finite, or saturated.
+        The steps are written out here, each under its own heading, rather than as methods: this runs
+        every sample, and the calls and the tuples passed between steps cost more than the steps' own
+        arithmetic. Each step reads the state it needs once into locals.
         """
+        self.samples += 1
+        # ---- the sample, checked: no exception, no NaN may get into the state. One range test per
+        # vector passes a finite, unsaturated sample (the common case; NaN fails it); only a gyro sample
+        # that fails it is then told apart: not finite, or saturated
         gsat = self._gsat
         gyr_sat = False
         try:
@@ -425,20 +382,226 @@ class TiltEstimator(EstimatorBase):
             if not (acc_ok and self._init_from(ax, ay, az)):
                 self.reason = "init"
                 self.invalid_samples += 1
-                return None
+                return
             if dt == 0.0:
-                return None
+                return
         if dt == 0.0 or not gyr_ok:
             self.invalid_samples += 1
             self.accepted = False
             self.reason = "invalid_dt" if dt == 0.0 else "invalid_gyro"
-            return None
+            return
         if dt != self._coef_dt:
             self._coefs(dt)
         if gyr_sat:
             self.gyro_saturated_samples += 1
             self._t_run = 0.0  # the integral is wrong now: let the accelerometer re-level it
-        return gx, gy, gz, ax, ay, az, acc_ok, dt
+        rest_on = self._rest_on
+        if rest_on:
+            self._rest_gyro(gx, gy, gz)
+
+        # ---- strapdown step with the bias-corrected rate: q ⊗ exp(½ ω dt), renormalised, exact for a
+        # constant rate over dt (`rotations.quat_integrate`, written out)
+        wx, wy, wz = gx - self.bx, gy - self.by, gz - self.bz
+        self.rate_rad_s = (wx, wy, wz)
+        w2 = wx * wx + wy * wy + wz * wz
+        qw, qx, qy, qz = self.qg
+        if w2 > 1e-24:  # (finite: the rates were range-tested above)
+            wn = math.sqrt(w2)
+            h = 0.5 * wn * dt
+            c = math.cos(h)
+            s = math.sin(h) / wn
+            sx, sy, sz = s * wx, s * wy, s * wz
+            qw, qx, qy, qz = (qw * c - qx * sx - qy * sy - qz * sz, qw * sx + qx * c + qy * sz - qz * sy,
+                              qw * sy - qx * sz + qy * c + qz * sx, qw * sz + qx * sy - qy * sx + qz * c)
+            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
+            self.qg = (qw, qx, qy, qz)
+        if not acc_ok:
+            self.accepted = False
+            self.reason = "invalid_acc"
+            self.rest = False
+            self._t_rest = 0.0
+            self.invalid_samples += 1
+            return
+        # ---- the accelerometer in the ``qg`` frame (v' = v + w t + u x t, t = 2 u x v), its short low-pass
+        tx = 2.0 * (qy * az - qz * ay)
+        ty = 2.0 * (qz * ax - qx * az)
+        tz = 2.0 * (qx * ay - qy * ax)
+        ex = ax + qw * tx + qy * tz - qz * ty
+        ey = ay + qw * ty + qz * tx - qx * tz
+        ez = az + qw * tz + qx * ty - qy * tx
+        kf = self._k_fast
+        ux, uy, uz = self._af
+        ux, uy, uz = ux + kf * (ex - ux), uy + kf * (ey - uy), uz + kf * (ez - uz)
+        self._af = (ux, uy, uz)
+        if rest_on:
+            self._rest_acc(ex, ey, ez)
+            rest = self._detect_rest(dt)
+        else:
+            rest = False
+
+        # ---- gate: the paper's T1/T2, generalised. Tests the short low-pass: its magnitude (T1) and its
+        # direction against the gyro-propagated gravity (the long low-pass)
+        sx, sy, sz = self._as
+        s2 = sx * sx + sy * sy + sz * sz
+        u2 = ux * ux + uy * uy + uz * uz
+        su = math.sqrt(s2 * u2)
+        cos_ang = (sx * ux + sy * uy + sz * uz) / su if su > 0.0 else 1.0
+        mag_err = abs(math.sqrt(u2 / s2) - 1.0) if s2 > 0.0 else 0.0
+        self.gate_mag_err = mag_err
+        ang = math.acos(cos_ang) if cos_ang < 1.0 else 0.0
+        self.gate_angle_rad = ang
+        t_run = self._t_run + dt
+        self._t_run = t_run
+        t_startup = self._startup
+        k = 0.0  # the start-up stage's running-mean gain
+        startup = t_run < t_startup
+        if startup and self._relevel and not rest:
+            # the levelling at the first rest ends with the rest: what follows may be acceleration
+            startup = False
+            self._t_run = t_startup
+        if not startup:
+            self._relevel = False
+        if startup:
+            self._ramp_over = False  # a new start-up stage: its ramp may run again
+            accepted, reason = True, "startup"
+            k = dt / t_run  # running mean: the staged start-up gain
+            self._t_ok = self._hold
+        elif rest:
+            accepted, reason = True, "rest"
+        else:
+            gate = self._gate_rad
+            if t_run - t_startup < self._tau_ramp and self._tau_start < self._tau_acc and not self._ramp_over:
+                tau = self._tau_of(t_run)
+                # while the low-pass is short, a deviation the gate lets through moves the estimate
+                # faster: a gate narrowed in proportion (down to a half) keeps what leaks the same
+                r = tau / self._tau_acc
+                gate *= r if r > 0.5 else 0.5
+            good = ang < gate and mag_err < self._mag_gate
+            # duty cycle of failed tests: under continuous vigorous motion rejecting would leave the
+            # estimate on the gyro alone for long and would drop the peaks but keep the tails of the
+            # motion's acceleration, while the long low-pass averages such motion out unbiased
+            duty = self._duty
+            duty += self._k_duty * ((0.0 if good else 1.0) - duty)
+            self._duty = duty
+            averaging = duty > self._duty_max
+            if good or averaging:
+                self._t_bad = 0.0
+                t_ok = self._t_ok + dt
+                self._t_ok = t_ok
+                if t_ok >= self._hold:
+                    accepted, reason = True, ("averaging" if averaging else "accepted")
+                else:
+                    accepted, reason = False, "hold"
+            else:
+                # a brief deviation (a tap, a short jerk) is let through: the long low-pass averages a
+                # bounded motion out, while rejecting only its peak would bias the estimate. Under
+                # rotation a deviation is more likely the lever arm's centripetal/tangential acceleration,
+                # which turns with the sensor and averages out in this frame: let it persist longer,
+                # growing with the square of the rate (a translation pulse on a still carrier keeps the
+                # plain limit)
+                t_bad = self._t_bad + dt
+                self._t_bad = t_bad
+                persist = self._persist
+                if self._rate_ref2 > 0.0:
+                    persist *= 1.0 + w2 / self._rate_ref2
+                if t_bad < persist and self._t_ok >= self._hold:
+                    accepted, reason = True, "accepted"
+                else:
+                    self._t_ok = 0.0
+                    accepted, reason = False, ("direction" if ang >= gate else "magnitude")
+            if not accepted and self._t_rej >= self._timeout:
+                # rejected for this long, the estimate is more likely wrong than the accelerometer: level
+                # again from the accelerometer (the start-up stage) rather than let one sample through
+                self._t_run = 0.0
+                accepted, reason = True, "timeout"
+        if accepted:
+            self._t_rej = 0.0
+        else:
+            self._t_rej += dt
+            self.rejected_samples += 1
+        self.accepted = accepted
+        self.reason = reason
+
+        # ---- gravity filter: the long low-pass in the ``qg`` frame whose direction is the gravity estimate
+        if startup:
+            if ax * ax + ay * ay + az * az >= _FREE_FALL2_M2_S4:  # free fall: no direction to average yet
+                # running mean of the samples so far; the Butterworth states follow it at steady state
+                sx += k * (ex - sx)
+                sy += k * (ey - sy)
+                sz += k * (ez - sz)
+                self._bw = (sx, sx, sy, sy, sz, sz, sx, sx, sy, sy, sz, sz)
+                self._as = (sx, sy, sz)
+        else:
+            t_run = self._t_run
+            if self._bw_tau != self._tau_acc or t_run - t_startup < self._tau_ramp:
+                memo_t, memo_over, tau = self._tau_cache  # (the gate asked for it already, mostly)
+                if t_run != memo_t or self._ramp_over is not memo_over:
+                    tau = self._tau_of(t_run)
+                if tau != self._bw_tau:
+                    self._bw_tau = tau
+                    self._bw_coef = self._butter(tau, self._coef_dt)
+            if not accepted:
+                # a rejected sample is replaced by the current estimate (weighted): the filter coasts
+                w = self._w_rej
+                ex = sx + w * (ex - sx)
+                ey = sy + w * (ey - sy)
+                ez = sz + w * (ez - sz)
+            # second-order Butterworth low-pass (direct form I): attenuates a bounded motion's
+            # acceleration with the square of its frequency, no lag against rotation in this frame
+            b0, a1, a2 = self._bw_coef
+            x1x, x2x, x1y, x2y, x1z, x2z, y1x, y2x, y1y, y2y, y1z, y2z = self._bw
+            sx = b0 * (ex + 2.0 * x1x + x2x) - a1 * y1x - a2 * y2x
+            sy = b0 * (ey + 2.0 * x1y + x2y) - a1 * y1y - a2 * y2y
+            sz = b0 * (ez + 2.0 * x1z + x2z) - a1 * y1z - a2 * y2z
+            self._bw = (ex, x1x, ey, x1y, ez, x1z, sx, y1x, sy, y1y, sz, y1z)
+            self._as = (sx, sy, sz)
+
+        # ---- inclination correction: turn ``qa``·gravity estimate onto the earth's up (0, 0, -1),
+        # fully, and feed the motion bias
+        aw, axq, ayq, azq = self.qa
+        tx = 2.0 * (ayq * sz - azq * sy)
+        ty = 2.0 * (azq * sx - axq * sz)
+        tz = 2.0 * (axq * sy - ayq * sx)
+        vx = sx + aw * tx + ayq * tz - azq * ty
+        vy = sy + aw * ty + azq * tx - axq * tz
+        vz = sz + aw * tz + axq * ty - ayq * tx
+        vn = math.sqrt(vx * vx + vy * vy + vz * vz)
+        c2 = 0.0
+        if vn > 1e-6:
+            vx, vy, vz = vx / vn, vy / vn, vz / vn
+            c2 = 0.5 * (1.0 - vz)
+        if not c2 <= 1e-12:  # (not NaN-safe by design: a NaN shows in the state rather than being skipped)
+            cw = math.sqrt(c2)
+            cx = -0.5 * vy / cw
+            cy = 0.5 * vx / cw
+            # qa <- c ⊗ qa, c = (cw, cx, cy, 0)
+            aw, axq, ayq, azq = (cw * aw - cx * axq - cy * ayq, cw * axq + cx * aw - cy * azq,
+                                 cw * ayq + cx * azq + cy * aw, cw * azq + cx * ayq - cy * axq)
+            n = 1.0 / math.sqrt(aw * aw + axq * axq + ayq * ayq + azq * azq)
+            self.qa = (aw * n, axq * n, ayq * n, azq * n)
+            # motion bias: the correction (earth frame, rad) is -R·b_err·dt, so b += -kb·R^T·δ (on samples
+            # that passed the gate's tests; under averaging the correction carries the motion's
+            # acceleration, unless the motion is mostly fast rotation, whose lever-arm acceleration turns
+            # with the sensor and averages out while the bias is well observed)
+            kb = self._kb
+            if kb > 0.0 and ((reason == "accepted" and w2 < self._spin2)
+                             or (reason == "averaging" and w2 > self._avg_rate2)):
+                dx, dy = 2.0 * cx, 2.0 * cy
+                w, x, y, z = self._outputs()[2]
+                # R^T (dx, dy, 0): rows of R^T are the columns of R
+                self.bx -= kb * ((1.0 - 2.0 * (y * y + z * z)) * dx + 2.0 * (x * y + w * z) * dy)
+                self.by -= kb * (2.0 * (x * y - w * z) * dx + (1.0 - 2.0 * (x * x + z * z)) * dy)
+                self.bz -= kb * (2.0 * (x * z + w * y) * dx + 2.0 * (y * z - w * x) * dy)
+
+        # ---- rest bias learning, and the bias's bound
+        if rest:
+            self._learn_bias_at_rest(dt)
+        c = self._bclip
+        bx, by, bz = self.bx, self.by, self.bz
+        self.bx = c if bx > c else (-c if bx < -c else bx)
+        self.by = c if by > c else (-c if by < -c else by)
+        self.bz = c if bz > c else (-c if bz < -c else bz)
 
     def _rest_gyro(self, gx: float, gy: float, gz: float) -> None:
         """The rest detector's short and long gyro low-passes (IMU frame)."""
@@ -478,168 +641,6 @@ class TiltEstimator(EstimatorBase):
                 rest = False
         self.rest = rest
         return rest
-
-    def _gate(self, dt: float, w2: float, rest: bool) -> tuple[bool, float, bool, str]:
-        """(start-up stage, its running-mean gain, accepted, reason): the paper's T1/T2, generalised.
-
-        Tests the short low-pass: magnitude (T1) and direction against the gyro-propagated gravity.
-        """
-        sx, sy, sz = self._as
-        ux, uy, uz = self._af
-        s2 = sx * sx + sy * sy + sz * sz
-        u2 = ux * ux + uy * uy + uz * uz
-        su = math.sqrt(s2 * u2)
-        cos_ang = (sx * ux + sy * uy + sz * uz) / su if su > 0.0 else 1.0
-        mag_err = abs(math.sqrt(u2 / s2) - 1.0) if s2 > 0.0 else 0.0
-        self.gate_mag_err = mag_err
-        ang = math.acos(cos_ang) if cos_ang < 1.0 else 0.0
-        self.gate_angle_rad = ang
-        t_run = self._t_run + dt
-        self._t_run = t_run
-        k = 0.0
-        startup = t_run < self._startup
-        if startup and self._relevel and not rest:
-            # the levelling at the first rest ends with the rest: what follows may be acceleration
-            startup = False
-            self._t_run = self._startup
-        if not startup:
-            self._relevel = False
-        if startup:
-            self._ramp_over = False  # a new start-up stage: its ramp may run again
-            accepted, reason = True, "startup"
-            k = dt / t_run  # running mean: the staged start-up gain
-            self._t_ok = self._hold
-        elif rest:
-            accepted, reason = True, "rest"
-        else:
-            gate = self._gate_rad
-            if t_run - self._startup < self._tau_ramp and self._tau_start < self._tau_acc and not self._ramp_over:
-                tau = self._tau_of(t_run)
-                # while the low-pass is short, a deviation the gate lets through moves the estimate
-                # faster: a gate narrowed in proportion (down to a half) keeps what leaks the same
-                r = tau / self._tau_acc
-                gate *= r if r > 0.5 else 0.5
-            accepted, reason = self._gate_in_motion(dt, w2, ang < gate and mag_err < self._mag_gate, ang >= gate)
-        if accepted:
-            self._t_rej = 0.0
-        else:
-            self._t_rej += dt
-            self.rejected_samples += 1
-        self.accepted = accepted
-        self.reason = reason
-        return startup, k, accepted, reason
-
-    def _gate_in_motion(self, dt: float, w2: float, good: bool, direction_failed: bool) -> tuple[bool, str]:
-        # duty cycle of failed tests: under continuous vigorous motion rejecting would leave the
-        # estimate on the gyro alone for long and would drop the peaks but keep the tails of the
-        # motion's acceleration, while the long low-pass averages such motion out unbiased
-        duty = self._duty
-        duty += self._k_duty * ((0.0 if good else 1.0) - duty)
-        self._duty = duty
-        averaging = duty > self._duty_max
-        if good or averaging:
-            self._t_bad = 0.0
-            self._t_ok += dt
-            if self._t_ok >= self._hold:
-                return True, ("averaging" if averaging else "accepted")
-            accepted, reason = False, "hold"
-        else:
-            # a brief deviation (a tap, a short jerk) is let through: the long low-pass averages a
-            # bounded motion out, while rejecting only its peak would bias the estimate. Under rotation
-            # a deviation is more likely the lever arm's centripetal/tangential acceleration, which
-            # turns with the sensor and averages out in this frame: let it persist longer, growing with
-            # the square of the rate (a translation pulse on a still carrier keeps the plain limit)
-            self._t_bad += dt
-            persist = self._persist
-            if self._rate_ref2 > 0.0:
-                persist *= 1.0 + w2 / self._rate_ref2
-            if self._t_bad < persist and self._t_ok >= self._hold:
-                return True, "accepted"
-            self._t_ok = 0.0
-            accepted = False
-            reason = "direction" if direction_failed else "magnitude"
-        if self._t_rej >= self._timeout:
-            # rejected for this long, the estimate is more likely wrong than the accelerometer: level
-            # again from the accelerometer (the start-up stage) rather than let one sample through
-            self._t_run = 0.0
-            return True, "timeout"
-        return accepted, reason
-
-    def _filter_gravity(self, ex: float, ey: float, ez: float, a2: float, startup: bool, k: float,
-                        accepted: bool) -> None:
-        """The long low-pass in the ``qg`` frame whose direction is the gravity estimate."""
-        sx, sy, sz = self._as
-        if startup and a2 < 0.01 * G * G:
-            return  # free fall during start-up: no direction to average yet
-        if startup:
-            # running mean of the samples so far; the Butterworth states follow it at steady state
-            sx += k * (ex - sx)
-            sy += k * (ey - sy)
-            sz += k * (ez - sz)
-            self._bw = (sx, sx, sy, sy, sz, sz, sx, sx, sy, sy, sz, sz)
-        else:
-            t_run = self._t_run
-            if self._bw_tau != self._tau_acc or t_run - self._startup < self._tau_ramp:
-                memo_t, memo_over, tau = self._tau_cache  # (the gate asked for it already, mostly)
-                if t_run != memo_t or self._ramp_over is not memo_over:
-                    tau = self._tau_of(t_run)
-                if tau != self._bw_tau:
-                    self._bw_tau = tau
-                    self._bw_coef = self._butter(tau, self._coef_dt)
-            if not accepted:
-                # a rejected sample is replaced by the current estimate (weighted): the filter coasts
-                w = self._w_rej
-                ex = sx + w * (ex - sx)
-                ey = sy + w * (ey - sy)
-                ez = sz + w * (ez - sz)
-            # second-order Butterworth low-pass (direct form I): attenuates a bounded motion's
-            # acceleration with the square of its frequency, no lag against rotation in this frame
-            b0, a1, a2_ = self._bw_coef
-            x1x, x2x, x1y, x2y, x1z, x2z, y1x, y2x, y1y, y2y, y1z, y2z = self._bw
-            sx = b0 * (ex + 2.0 * x1x + x2x) - a1 * y1x - a2_ * y2x
-            sy = b0 * (ey + 2.0 * x1y + x2y) - a1 * y1y - a2_ * y2y
-            sz = b0 * (ez + 2.0 * x1z + x2z) - a1 * y1z - a2_ * y2z
-            self._bw = (ex, x1x, ey, x1y, ez, x1z, sx, y1x, sy, y1y, sz, y1z)
-        self._as = (sx, sy, sz)
-
-    def _correct_inclination(self, reason: str, w2: float) -> None:
-        """Turn ``qa``·gravity estimate onto the earth's up (0, 0, -1), fully; feed the motion bias."""
-        sx, sy, sz = self._as
-        aw, axq, ayq, azq = self.qa
-        tx = 2.0 * (ayq * sz - azq * sy)
-        ty = 2.0 * (azq * sx - axq * sz)
-        tz = 2.0 * (axq * sy - ayq * sx)
-        vx = sx + aw * tx + ayq * tz - azq * ty
-        vy = sy + aw * ty + azq * tx - axq * tz
-        vz = sz + aw * tz + axq * ty - ayq * tx
-        vn = math.sqrt(vx * vx + vy * vy + vz * vz)
-        c2 = 0.0
-        if vn > 1e-6:
-            vx, vy, vz = vx / vn, vy / vn, vz / vn
-            c2 = 0.5 * (1.0 - vz)
-        if c2 <= 1e-12:
-            return
-        cw = math.sqrt(c2)
-        cx = -0.5 * vy / cw
-        cy = 0.5 * vx / cw
-        # qa <- c ⊗ qa, c = (cw, cx, cy, 0)
-        aw, axq, ayq, azq = (cw * aw - cx * axq - cy * ayq, cw * axq + cx * aw - cy * azq,
-                             cw * ayq + cx * azq + cy * aw, cw * azq + cx * ayq - cy * axq)
-        n = 1.0 / math.sqrt(aw * aw + axq * axq + ayq * ayq + azq * azq)
-        self.qa = (aw * n, axq * n, ayq * n, azq * n)
-        # motion bias: the correction (earth frame, rad) is -R·b_err·dt, so b += -kb·R^T·δ (on samples
-        # that passed the gate's tests; under averaging the correction carries the motion's
-        # acceleration, unless the motion is mostly fast rotation, whose lever-arm acceleration turns
-        # with the sensor and averages out while the bias is well observed)
-        if self._kb > 0.0 and ((reason == "accepted" and w2 < self._spin2)
-                               or (reason == "averaging" and w2 > self._avg_rate2)):
-            dx, dy = 2.0 * cx, 2.0 * cy
-            w, x, y, z = self._outputs()[2]
-            # R^T (dx, dy, 0): rows of R^T are the columns of R
-            kb = self._kb
-            self.bx -= kb * ((1.0 - 2.0 * (y * y + z * z)) * dx + 2.0 * (x * y + w * z) * dy)
-            self.by -= kb * (2.0 * (x * y - w * z) * dx + (1.0 - 2.0 * (x * x + z * z)) * dy)
-            self.bz -= kb * (2.0 * (x * z + w * y) * dx + 2.0 * (y * z - w * x) * dy)
 
     def _learn_bias_at_rest(self, dt: float) -> None:
         """Fast bias learning at rest: a running mean over the rest time so far, then ``bias_rest_tau_s``."""
