@@ -27,10 +27,10 @@ hold a reference to it and read `system_id` / `component_id` when they need them
 
 from __future__ import annotations
 
+import bisect
 import collections
 import logging
 import math
-import statistics
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -177,21 +177,44 @@ class ClockAligner:
 
     def _reset(self) -> None:
         self._bins: collections.deque[tuple[float, float]] = collections.deque(maxlen=self.WINDOW_BINS)
+        self._slopes: list[float] = []  # every pair's slope in the window, sorted (`_add_bin`)
         self._bin_start: float | None = None
         self._bin_min: tuple[float, float] = (0.0, math.inf)  # (sender_s, offset_s) of the open bin
         self._intercept: float | None = None  # offset = intercept + skew * sender_s
         self.skew = 0.0
         self._last_sender: float | None = None
 
-    def _refit(self) -> None:
-        pts = list(self._bins)
-        if len(pts) >= 2:
-            slopes = [(b[1] - a[1]) / (b[0] - a[0]) for i, a in enumerate(pts) for b in pts[i + 1:]
-                      if b[0] - a[0] > 1e-6]
-            self.skew = statistics.median(slopes) if slopes else 0.0
+    def _add_bin(self, pt: tuple[float, float]) -> None:
+        """A completed bin's minimum joins the window (the oldest leaves a full one), and the line is
+        fitted again.
+
+        The pairwise slopes are kept sorted as the window moves: a new bin adds its slopes to the
+        bins before it, the bin that leaves takes its slopes to the bins after it, and the rest stay
+        what they were. The median is then read off the sorted list — the same value as the median of
+        all pairs computed afresh, at O(n) per bin instead of O(n² log n) (1770 pairs in a full window).
+        """
+        bins, slopes = self._bins, self._slopes
+        if len(bins) == self.WINDOW_BINS:
+            o = bins.popleft()
+            for b in bins:
+                if b[0] - o[0] > 1e-6:
+                    del slopes[bisect.bisect_left(slopes, (b[1] - o[1]) / (b[0] - o[0]))]
+        for a in bins:
+            if pt[0] - a[0] > 1e-6:
+                bisect.insort(slopes, (pt[1] - a[1]) / (pt[0] - a[0]))
+        bins.append(pt)
+        if len(bins) >= 2:
+            n = len(slopes)
+            if n == 0:
+                self.skew = 0.0
+            elif n % 2:
+                self.skew = slopes[n // 2]
+            else:  # (as statistics.median: the mean of the middle two)
+                self.skew = (slopes[n // 2 - 1] + slopes[n // 2]) / 2
         # the lower envelope: the least-delayed bin sets the line, so the aligned times of consecutive
         # messages are spaced as their stamps (their differences feed the stabilizer's rate derivatives)
-        self._intercept = min(y - self.skew * x for x, y in pts)
+        skew = self.skew
+        self._intercept = min(y - skew * x for x, y in bins)
 
     def predicted_offset_s(self, sender_s: float) -> float:
         """The clock offset at `sender_s`: from the line once two bins are complete, until then the
@@ -217,8 +240,7 @@ class ClockAligner:
         if self._bin_start is None:
             self._bin_start, self._bin_min = sender_s, (sender_s, offset)
         elif sender_s - self._bin_start >= self.BIN_S:
-            self._bins.append(self._bin_min)
-            self._refit()
+            self._add_bin(self._bin_min)
             self._bin_start, self._bin_min = sender_s, (sender_s, offset)
         elif offset < self._bin_min[1]:
             self._bin_min = (sender_s, offset)

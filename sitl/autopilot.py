@@ -50,6 +50,9 @@ class AttitudeError:
         return AttitudeError(0.0, 0.0)
 
 
+_NORMALS_BLOCK = 512  # (even: the draws are taken in pairs)
+
+
 class _AttitudeErrorProcess:
     """Roll and pitch errors (rad) of `AttitudeError`, advanced at the times they are asked for."""
 
@@ -60,14 +63,23 @@ class _AttitudeErrorProcess:
         self._offset = tuple(float(x) for x in self._rng.normal(0.0, r(model.turn_on_deg), 2))
         self._wander = [float(x) for x in self._rng.normal(0.0, r(model.wander_deg), 2)]
         self._t_s: float | None = None
+        # the wander's unit normals, drawn a block at a time: the generator gives the same sequence
+        # as two at a time, without a numpy call per report (about 100 a second)
+        self._normals: list[float] = []
+        self._k = 0
 
     def at(self, t_s: float) -> tuple[float, float]:
         m = self._model
         if m.wander_deg > 0.0 and self._t_s is not None and t_s > self._t_s:
             a = math.exp(-(t_s - self._t_s) / m.wander_tau_s)
             s = math.radians(m.wander_deg) * math.sqrt(1.0 - a * a)
-            n = self._rng.normal(0.0, 1.0, 2)
-            self._wander = [a * self._wander[0] + s * float(n[0]), a * self._wander[1] + s * float(n[1])]
+            k = self._k
+            if k >= len(self._normals):
+                self._normals = self._rng.standard_normal(_NORMALS_BLOCK).tolist()
+                k = 0
+            n = self._normals
+            self._k = k + 2
+            self._wander = [a * self._wander[0] + s * n[k], a * self._wander[1] + s * n[k + 1]]
         self._t_s = t_s
         return (self._offset[0] + self._wander[0], self._offset[1] + self._wander[1])
 

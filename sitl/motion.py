@@ -7,6 +7,7 @@ autopilot, simulated IMU through the lever arm) sees one consistent motion.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
@@ -23,6 +24,12 @@ class CarrierTruth(NamedTuple):
     rate_body_rad_s: tuple[float, float, float]  # p, q, r (FRD body axes)
     rate_dot_body_rad_s2: tuple[float, float, float]
     accel_earth_m_s2: tuple[float, float, float]  # linear acceleration of the reference point, NED
+
+
+# every field given, in order: tuple.__new__ without the NamedTuple's generated __new__ (a Python frame
+# per simulation step)
+_new_carrier_truth = functools.partial(tuple.__new__, CarrierTruth)
+_NO_ACCEL = (0.0, 0.0, 0.0)
 
 
 class CarrierMotion(Protocol):
@@ -53,8 +60,9 @@ class SineAxis:
     def at(self, t_s: float) -> tuple[float, float, float]:
         w = 2.0 * math.pi * self.frequency_hz
         arg = w * t_s + self.phase_rad
-        return (self.amplitude_rad * math.sin(arg), self.amplitude_rad * w * math.cos(arg),
-                -self.amplitude_rad * w * w * math.sin(arg))
+        a = self.amplitude_rad
+        s = math.sin(arg)
+        return (a * s, a * w * math.cos(arg), -a * w * w * s)
 
 
 _STILL = (0.0, 0.0, 0.0)  # angle, rate and acceleration of an axis without sines
@@ -108,7 +116,7 @@ def euler_truth(t_s: float, roll_d: tuple[float, float, float], pitch_d: tuple[f
         -cr * droll * dpitch - sr * ddpitch - sr * droll * cp * dyaw - cr * sp * dpitch * dyaw
         + cr * cp * ddyaw,
     )
-    return CarrierTruth(t_s, roll, pitch, yaw + yaw0_rad, rates, rate_dot, (0.0, 0.0, 0.0))
+    return _new_carrier_truth((t_s, roll, pitch, yaw + yaw0_rad, rates, rate_dot, _NO_ACCEL))
 
 
 def still(yaw0_rad: float = 0.0) -> EulerSwayMotion:

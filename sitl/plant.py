@@ -15,6 +15,7 @@ Default parameters are those of a small camera gimbal (a ~150 g camera on 2204-c
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
@@ -78,6 +79,10 @@ class PlantTruth(NamedTuple):
     camera_x_ned: Vec3  # the camera's optical (x) axis in NED: the first column of R_ep (camera -> NED)
 
 
+# every field given, in order: tuple.__new__ without the NamedTuple's generated __new__ (a Python frame
+# per simulation step)
+_new_plant_truth = functools.partial(tuple.__new__, PlantTruth)
+
 # motor states read every step, as module constants (through the class, a descriptor call in CPython 3.11)
 _OFF, _HOLD, _NEUTRAL = MotorState.OFF, MotorState.HOLD, MotorState.NEUTRAL
 
@@ -135,12 +140,13 @@ class GimbalPlant:
         cmd = self.command
         drivers = self.drivers
         if drivers is not None:
-            fp = self._friction(self.pitch_rate_rad_s) / p.pitch_inertia_kg_m2 - c_pitch_dot
-            fy = self._friction(self.yaw_rate_rad_s) / p.yaw_inertia_kg_m2 - az
-            self.pitch_rate_rad_s = drivers[0].joint_rate(self.pitch_rate_rad_s, self.pitch_rad,
-                                                          p.pitch_inertia_kg_m2, fp, dt_s)
-            self.yaw_rate_rad_s = drivers[1].joint_rate(self.yaw_rate_rad_s, self.yaw_rad, p.yaw_inertia_kg_m2,
-                                                        fy, dt_s)
+            # `_friction` of both joints, inlined (every step, with the ODrive twin's drivers)
+            vf, cf = p.viscous_friction_nm_per_rad_s, p.coulomb_friction_nm
+            rp, ry = self.pitch_rate_rad_s, self.yaw_rate_rad_s
+            fp = (-vf * rp - cf * math.tanh(rp / 0.05)) / p.pitch_inertia_kg_m2 - c_pitch_dot
+            fy = (-vf * ry - cf * math.tanh(ry / 0.05)) / p.yaw_inertia_kg_m2 - az
+            self.pitch_rate_rad_s = drivers[0].joint_rate(rp, self.pitch_rad, p.pitch_inertia_kg_m2, fp, dt_s)
+            self.yaw_rate_rad_s = drivers[1].joint_rate(ry, self.yaw_rad, p.yaw_inertia_kg_m2, fy, dt_s)
         else:
             state = cmd.state
             self.pitch_rate_rad_s = self._joint_rate(state, self.pitch_rate_rad_s, self.pitch_rad,
@@ -206,7 +212,7 @@ class GimbalPlant:
         fz = e02 * nx + e12 * ny + e22 * nz + ax * ry - ay * rx + wx * c1 - wy * c0
         # ... into pitch-frame axes: R_bpᵀ f
         f_p = (b00 * fx + b10 * fy + b20 * fz, b01 * fx + b11 * fy, b02 * fx + b12 * fy + b22 * fz)
-        return PlantTruth(w_p, f_p, x_ned)  # type: ignore[arg-type]
+        return _new_plant_truth((w_p, f_p, x_ned))  # type: ignore[no-any-return]
 
 
 class SimulatedMotors:

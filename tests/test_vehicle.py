@@ -286,6 +286,25 @@ def test_aligner_finds_the_skew_despite_late_bursts():
     assert steady[int(0.85 * len(steady))] < 2e-4
 
 
+def test_aligner_line_equals_the_median_of_all_pairwise_slopes_as_the_window_moves():
+    import random
+    import statistics
+
+    rng = random.Random(3)
+    a = ClockAligner()
+    for i in range(6000):  # 120 s at 50 Hz: the 60-bin window fills, then slides for another minute
+        t = 10.0 + i * 0.02
+        a.align(100.0 + 1.013 * t, t + rng.uniform(0.001, 0.02) + (0.25 if rng.random() < 0.03 else 0.0))
+        pts = list(a._bins)
+        if len(pts) >= 2 and i % 25 == 0:
+            slopes = [(b[1] - p[1]) / (b[0] - p[0]) for j, p in enumerate(pts) for b in pts[j + 1:]
+                      if b[0] - p[0] > 1e-6]
+            assert a.skew == statistics.median(slopes)  # exactly: the same floats, the same median
+            assert a._intercept == min(y - a.skew * x for x, y in pts)
+    assert len(a._bins) == ClockAligner.WINDOW_BINS
+    assert len(a._slopes) == ClockAligner.WINDOW_BINS * (ClockAligner.WINDOW_BINS - 1) // 2
+
+
 def test_zero_or_repeated_stamps_mean_arrival_time():
     a = ClockAligner()
     assert a.align(0.0, 5.0) is None
