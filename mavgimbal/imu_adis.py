@@ -427,7 +427,8 @@ class Adis16350:
         self.accel_scale = _triple(float(x) for x in accel_scale)
         self._accel_lsb_axes = tuple(self._accel_lsb_m_s2 * k for k in self.accel_scale)
         self._set_scales()
-        self._sample_frames = [read_command(register(n).addr) for n in _SAMPLE_SET] + [0x0000]
+        # a tuple: the same frames every cycle (a bus may key what it knows about them on the tuple)
+        self._sample_frames = tuple(read_command(register(n).addr) for n in _SAMPLE_SET) + (0x0000,)
         self._last_fresh_s = clock.now_s()
         self._busy_until_s = -math.inf  # a command the host issued keeps the part busy until then
         self._period_s = smpl_prd_period_s(0x01)
@@ -810,15 +811,22 @@ class Adis16350:
     def _check_stuck(self, m: tuple[int, ...]) -> str | None:
         """Count, per motion channel, samples whose 14-bit value equals the previous one; the channel
         unchanged the longest (the first of equals) once that reaches the limit."""
-        same = [n + 1 if a == b else 0 for a, b, n in zip(m, self._prev_motion, self._same_count, strict=True)]
-        self._same_count = same
+        m0, m1, m2, m3, m4, m5 = m
+        p0, p1, p2, p3, p4, p5 = self._prev_motion
+        same = self._same_count
+        # written out per channel: this runs whenever any channel repeats, in many samples
+        same[0] = same[0] + 1 if m0 == p0 else 0
+        same[1] = same[1] + 1 if m1 == p1 else 0
+        same[2] = same[2] + 1 if m2 == p2 else 0
+        same[3] = same[3] + 1 if m3 == p3 else 0
+        same[4] = same[4] + 1 if m4 == p4 else 0
+        same[5] = same[5] + 1 if m5 == p5 else 0
         self._prev_motion = m
         self._counting = True
         top = max(same)
         if top < self._stuck_limit:
             return None
-        worst = same.index(top)
-        return f"{_MOTION_NAMES[worst]} unchanged for {top} samples"
+        return f"{_MOTION_NAMES[same.index(top)]} unchanged for {top} samples"
 
     def _alarm(self, now: float) -> ImuFault:
         status = self.read_register("STATUS")

@@ -407,8 +407,7 @@ class SimulatedAdis16350:
         self.data_ready_active_high = False
         self.commands: list[tuple[float, int]] = []
         # truth
-        self._rate_dps = [0.0, 0.0, 0.0]
-        self._force_g = [0.0, 0.0, -1.0]
+        self._truth = (0.0, 0.0, 0.0, 0.0, 0.0, -1.0)  # rate in °/s, specific force in g (X, Y, Z each)
         self.temperature_c = 25.0
         self.supply_v = 5.0
         self.aux_input_v = 0.0
@@ -465,14 +464,14 @@ class SimulatedAdis16350:
         r0, r1, r2 = rate_rad_s[0] * r, rate_rad_s[1] * r, rate_rad_s[2] * r
         ig = _INV_G
         f0, f1, f2 = specific_force_m_s2[0] * ig, specific_force_m_s2[1] * ig, specific_force_m_s2[2] * ig
-        self._rate_dps = [r0, r1, r2]
-        self._force_g = [f0, f1, f2]
+        self._truth = (r0, r1, r2, f0, f1, f2)
         if temperature_c is None and supply_v is None:
             # every simulation step: `_set_clean_inputs` on the values at hand
-            gg, ag = self._gyro_gain, self._accel_gain
-            gb, ab = self._gyro_bias_dps, self._accel_bias_g
-            self._x_clean = [r0 * gg + gb[0], r1 * gg + gb[1], r2 * gg + gb[2],
-                             f0 * ag[0] + ab[0], f1 * ag[1] + ab[1], f2 * ag[2] + ab[2]]
+            gg = self._gyro_gain
+            a0, a1, a2 = self._accel_gain
+            gb0, gb1, gb2 = self._gyro_bias_dps
+            ab0, ab1, ab2 = self._accel_bias_g
+            self._x_clean = (r0 * gg + gb0, r1 * gg + gb1, r2 * gg + gb2, f0 * a0 + ab0, f1 * a1 + ab1, f2 * a2 + ab2)
             return
         if temperature_c is not None and temperature_c != self.temperature_c:
             self.temperature_c = float(temperature_c)
@@ -681,9 +680,9 @@ class SimulatedAdis16350:
         """The motion channels' part of `_set_inputs`."""
         gg, ag = self._gyro_gain, self._accel_gain
         gb, ab = self._gyro_bias_dps, self._accel_bias_g
-        r, f = self._rate_dps, self._force_g
-        self._x_clean = [r[0] * gg + gb[0], r[1] * gg + gb[1], r[2] * gg + gb[2],
-                         f[0] * ag[0] + ab[0], f[1] * ag[1] + ab[1], f[2] * ag[2] + ab[2]]
+        r0, r1, r2, f0, f1, f2 = self._truth
+        self._x_clean = (r0 * gg + gb[0], r1 * gg + gb[1], r2 * gg + gb[2],
+                         f0 * ag[0] + ab[0], f1 * ag[1] + ab[1], f2 * ag[2] + ab[2])
 
     def _check_timing(self) -> None:
         """Is the bus configuration legal for the part's present mode (ref §2.1)?"""
@@ -742,10 +741,16 @@ class SimulatedAdis16350:
                        and self._an_at is None and self._sleep_until is None)
 
     def _catch_up(self) -> None:
-        now = self._clock.now_s()
-        if now + _EPS_S < self._wake_t:
-            return
-        self._advance(now + _EPS_S)
+        now = self._clock.now_s() + _EPS_S
+        # `_advance`'s common case written out here: nothing but output updates pending
+        while self._quiet:
+            t = self._wake_t
+            if t > now:
+                return
+            self._next_t = self._wake_t = t + self._period_s
+            if not self._faults.stall:
+                self._update()
+        self._advance(now)
 
     def _advance(self, now: float) -> None:
         while True:
