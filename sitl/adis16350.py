@@ -190,6 +190,16 @@ def gyro_lf_sigma_dps(e: ErrorModel) -> float:
     return math.sqrt(excess2 / gm_allan_var(1.0, tau_lf, 1.0))
 
 
+@functools.lru_cache(maxsize=16)
+def _ar1_powers(a: float, c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """a^−j, a^j and a^(j+1) for j = 0..c−1 (read-only): the same for every block at one sample period."""
+    j = np.arange(c)
+    powers = (a ** (-j.astype(float)), a ** j.astype(float), a ** (j + 1.0))
+    for p in powers:
+        p.setflags(write=False)
+    return powers
+
+
 def ar1_block(a: float, x0: np.ndarray, w: np.ndarray) -> np.ndarray:
     """x[:, n] = a·x[:, n−1] + w[:, n] with x[:, −1] = x0, for each row, without a Python loop per sample.
 
@@ -204,9 +214,8 @@ def ar1_block(a: float, x0: np.ndarray, w: np.ndarray) -> np.ndarray:
     wp = np.zeros((rows, chunks * c))
     wp[:, :n] = w
     wr = wp.reshape(rows, chunks, c)
-    j = np.arange(c)
-    s = np.cumsum(wr * a ** (-j.astype(float)), axis=2) * a ** j.astype(float)
-    carry = a ** (j + 1.0)
+    inv_pow, pow_, carry = _ar1_powers(a, c)
+    s = np.cumsum(wr * inv_pow, axis=2) * pow_
     prev = np.asarray(x0, dtype=float)
     for k in range(chunks):
         s[:, k, :] += prev[:, None] * carry
@@ -249,7 +258,8 @@ class SimulatedSpiBus:
     def transfer(self, frames: Sequence[int]) -> list[int]:
         sim = self._sim
         self.transfers += 1
-        sim._catch_up()
+        if sim._clock.now_s() + _EPS_S >= sim._wake_t:  # (`_catch_up`'s own test, saving the call)
+            sim._catch_up()
         if sim._busy or sim._faults_active:
             return self._transfer_special(frames)
         plan = _read_plan(tuple(frames))
@@ -1001,8 +1011,10 @@ class SimulatedAdis16350:
                 out[idx] = stuck_word
                 fresh[idx] = stuck_word | 0x8000
             self._slow_overwritten = True
-        # supply (bits 1:0) and over-range (bit 4) follow the condition; the rest stay latched
-        self._status = (self._status & ~0x0013) | self._cond_supply | (0x0010 if over else 0) | f.status_bits
+        # supply (bits 1:0) and over-range (bit 4) follow the condition; the rest stay latched (nothing
+        # to compute in the usual case: no bit latched, no condition)
+        if over or self._status or self._cond_supply or f.status_bits:
+            self._status = (self._status & ~0x0013) | self._cond_supply | (0x0010 if over else 0) | f.status_bits
         self._nd = _OUTPUT_ND_MASK
         msc = self._regs[_I_MSC]
         if msc & 0x0004:
