@@ -87,6 +87,7 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 # costs a descriptor call (CPython 3.11), several per control cycle.
 _ANGLE, _RATE, _NEUTRAL, _RETRACT = SetpointMode.ANGLE, SetpointMode.RATE, SetpointMode.NEUTRAL, SetpointMode.RETRACT
 _VEHICLE, _EARTH = YawFrame.VEHICLE, YawFrame.EARTH
+_PI, _TWO_PI = math.pi, 2.0 * math.pi  # `wrap_pi`'s, where `update` writes it out (every cycle)
 
 
 _D = defaults(CONFIG)  # the one set of defaults: the schema's
@@ -173,6 +174,31 @@ class _Axis:
         self.accel_rad_s2 = dv / dt_s
         self.rate_rad_s += dv
         self.angle_rad += self.rate_rad_s * dt_s
+
+    def step_towards(self, error_rad: float, max_rate_rad_s: float, max_accel_rad_s2: float, dt_s: float) -> None:
+        """`step` towards a target `error_rad` away, at the fastest speed from which it can still stop
+        there: ``step(±_speed_towards(|error_rad|, ...), ...)``, the two written out in one (every
+        control cycle, for each axis with a target)."""
+        d = abs(error_rad)
+        if d <= 0.0:
+            v = 0.0
+        else:
+            half = 0.5 * max_accel_rad_s2 * dt_s
+            v = math.sqrt(half * half + 2.0 * max_accel_rad_s2 * d) - half
+            if v > max_rate_rad_s:
+                v = max_rate_rad_s
+            d = d / dt_s
+            if d < v:
+                v = d
+        dv = (v if error_rad >= 0.0 else -v) - self.rate_rad_s
+        lim = max_accel_rad_s2 * dt_s
+        if dv > lim:
+            dv = lim
+        elif dv < -lim:
+            dv = -lim
+        self.accel_rad_s2 = dv / dt_s
+        self.rate_rad_s = rate = self.rate_rad_s + dv
+        self.angle_rad += rate * dt_s
 
 
 class SetpointShaper:
@@ -351,11 +377,9 @@ class SetpointShaper:
         ax = self.pitch_ref
         amax = p.pitch_max_accel_rad_s2
         if pitch_target is not None:
-            clamped = _clamp(pitch_target, lo, hi)
+            clamped = lo if pitch_target < lo else hi if pitch_target > hi else pitch_target
             self.at_pitch_limit = clamped != pitch_target
-            e = clamped - ax.angle_rad
-            v = _speed_towards(abs(e), pitch_speed, amax, dt_s)
-            ax.step(v if e >= 0.0 else -v, amax, dt_s)
+            ax.step_towards(clamped - ax.angle_rad, pitch_speed, amax, dt_s)
         else:
             self.at_pitch_limit = self._rate_step(ax, pitch_rate or 0.0, p.pitch_max_rate_rad_s, amax, dt_s,
                                                   ax.angle_rad - lo, hi - ax.angle_rad)
@@ -379,11 +403,11 @@ class SetpointShaper:
                 e = wrap_pi(yaw_target - ax.angle_rad)  # target and reference in the same frame
             else:
                 goal_vehicle = wrap_pi(yaw_target - offset) if earth else yaw_target
-                clamped = _clamp(goal_vehicle, p.yaw_min_rad, p.yaw_max_rad)
+                lo, hi = p.yaw_min_rad, p.yaw_max_rad
+                clamped = lo if goal_vehicle < lo else hi if goal_vehicle > hi else goal_vehicle
                 self.at_yaw_limit = clamped != goal_vehicle
-                e = clamped - wrap_pi(ax.angle_rad - offset)
-            v = _speed_towards(abs(e), yaw_speed, amax, dt_s)
-            ax.step(v if e >= 0.0 else -v, amax, dt_s)
+                e = clamped - ((ax.angle_rad - offset + _PI) % _TWO_PI - _PI)  # (wrap_pi)
+            ax.step_towards(e, yaw_speed, amax, dt_s)
         else:
             if continuous:
                 below = above = math.inf
@@ -408,7 +432,7 @@ class SetpointShaper:
             self.yaw_vehicle_rad = ax.angle_rad
             self.yaw_vehicle_rate_rad_s = ax.rate_rad_s
             if heading_rad is not None and self.stabilize:
-                self.yaw_earth_rad = wrap_pi(ax.angle_rad + heading_rad)
+                self.yaw_earth_rad = (ax.angle_rad + heading_rad + _PI) % _TWO_PI - _PI  # (wrap_pi)
                 self.yaw_earth_rate_rad_s = ax.rate_rad_s + hr
             else:
                 self.yaw_earth_rad = self.yaw_earth_rate_rad_s = None

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from math import atan2, cos, sin  # (per sample: a name, not an attribute)
 from typing import Any
 
 from mavgimbal import estimation, kinematics, setpoints
@@ -423,8 +424,8 @@ class Stabilizer:
             vx = al1 * rz - al2 * ry + w1 * c2 - w2 * c1
             vy = al2 * rx - al0 * rz + w2 * c0 - w0 * c2
             vz = al0 * ry - al1 * rx + w0 * c1 - w1 * c0
-            cy_, sy_ = math.cos(jy0), math.sin(jy0)
-            cp_, sp_ = math.cos(jp0), math.sin(jp0)
+            cy_, sy_ = cos(jy0), sin(jy0)
+            cp_, sp_ = cos(jp0), sin(jp0)
             lever_done = True
             hx, hy = cy_ * vx + sy_ * vy, -sy_ * vx + cy_ * vy
             f0, f1, f2 = acc
@@ -445,7 +446,8 @@ class Stabilizer:
                 gx, gy, gz = (gx - (m1 * gz - m2 * gy) * age, gy - (m2 * gx - m0 * gz) * age,
                               gz - (m0 * gy - m1 * gx) * age)
             if not lever_done:
-                cy_, sy_, cp_, sp_ = math.cos(jy0), math.sin(jy0), math.cos(jp0), math.sin(jp0)
+                cy_, sy_ = cos(jy0), sin(jy0)
+                cp_, sp_ = cos(jp0), sin(jp0)
             hx, hy = cy_ * gx + sy_ * gy, -sy_ * gx + cy_ * gy
             g = _DOWN_M_S2
             fx, fy, fz = g * (cp_ * hx - sp_ * gz), g * hy, g * (sp_ * hx + cp_ * gz)
@@ -470,8 +472,8 @@ class Stabilizer:
         est.update(sample.gyro_rad_s, acc, dt)
         roll, pitch = est.roll_rad, est.pitch_rad
         wx, wy, wz = est.rate_rad_s
-        cr, sr = math.cos(roll), math.sin(roll)
-        cp = math.cos(pitch)
+        cr, sr = cos(roll), sin(roll)
+        cp = cos(pitch)
         # camera earth-yaw rate from the pitch-frame gyro (Z-Y-X Euler kinematics)
         yaw_rate_cam = (wy * sr + wz * cr) / (cp if abs(cp) > 1e-3 else 1e-3)
 
@@ -488,9 +490,11 @@ class Stabilizer:
                 jy, jp = kinematics.joints_for_line_of_sight(self._carrier_m, pitch, self.camera_yaw_earth_rad)
         self.joints_rad = (jp, jy)
         if lever_done and jp0 == jp and jy0 == jy:
-            cjp, sjp, cjy, sjy = cp_, sp_, cy_, sy_
+            cjp, sjp = cp_, sp_  # (pairs: CPython builds and unpacks a tuple for a 4-target assignment)
+            cjy, sjy = cy_, sy_
         else:
-            cjp, sjp, cjy, sjy = math.cos(jp), math.sin(jp), math.cos(jy), math.sin(jy)
+            cjp, sjp = cos(jp), sin(jp)
+            cjy, sjy = cos(jy), sin(jy)
 
         # camera yaw, earth and vehicle frame
         m = self._carrier_m
@@ -498,7 +502,7 @@ class Stabilizer:
             # line of sight in carrier axes (kinematics.line_of_sight_angles, inlined: every sample)
             bx, by, bz = cjy * cjp, sjy * cjp, -sjp
             (m00, m01, m02), (m10, m11, m12), _ = m
-            yaw_los = math.atan2(m10 * bx + m11 * by + m12 * bz, m00 * bx + m01 * by + m02 * bz)
+            yaw_los = atan2(m10 * bx + m11 * by + m12 * bz, m00 * bx + m01 * by + m02 * bz)
             # the matrix is the message's; the vehicle has turned by heading-rate · age since
             yaw_earth = (yaw_los + heading - self._carrier_heading_msg + _PI) % _TWO_PI - _PI
             self.camera_yaw_earth_rad = yaw_earth

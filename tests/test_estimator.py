@@ -348,6 +348,27 @@ def test_tilt_update_steps_equal_the_rotation_helpers(kind):
         assert (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion)
 
 
+
+def test_gimbal_ramp_written_out_equals_tau_of_and_butter():
+    """While the staged start-up's time constant ramps, the filter's own computation of it and of the
+    Butterworth coefficients is `_tau_of` and `_butter`, bit for bit (the memo forgotten first)."""
+    rng = np.random.default_rng(SEED)
+    est = make_estimator("gimbal")
+    dt = 1 / 819.2
+    ramped = 0
+    for _ in range(int(3.0 / dt)):
+        gyr = tuple(float(x) for x in 0.01 * rng.standard_normal(3))
+        acc = tuple(float(x) for x in (0.0, 0.0, -GRAVITY_M_S2) + 0.05 * rng.standard_normal(3))
+        est.update(gyr, acc, dt)
+        if est._t_run > est._startup:
+            est._tau_cache = (math.nan, False, 0.0)
+            tau = est._tau_of(est._t_run)
+            assert est._tau_start < tau < est._tau_acc
+            assert est._bw_tau == tau and est._bw_coef == TiltEstimator._butter(tau, dt)
+            ramped += 1
+    assert ramped > 1000
+
+
 # ---------------------------------------------------------------- the paper's relations
 
 

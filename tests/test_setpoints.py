@@ -414,3 +414,21 @@ def test_one_set_of_defaults_from_the_schema():
     info = GimbalProtocol(own_system=1).device_information(0.0)
     assert (info.yaw_min, info.yaw_max) == (math.radians(-160.0), math.radians(160.0))
     assert GimbalProtocol(own_system=1).limits == ShaperParams()
+
+
+@settings(max_examples=300, deadline=None)
+@given(error=st.floats(-4.0, 4.0) | st.sampled_from([0.0, -0.0, 1e-9, -1e-9]), rate=st.floats(-3.0, 3.0),
+       max_rate=st.floats(0.02, 10.0), max_accel=st.floats(0.02, 1000.0), dt=st.sampled_from([DT, 4 * DT, 0.01]))
+def test_step_towards_is_speed_towards_then_step(error, rate, max_rate, max_accel, dt):
+    """The per-cycle step towards a target, written out, is `_speed_towards` then `step`, bit for bit."""
+    from mavgimbal.setpoints import _Axis, _speed_towards
+
+    a, b = _Axis(), _Axis()
+    a.reset(0.3, rate)
+    b.reset(0.3, rate)
+    for _ in range(3):
+        e = error - (a.angle_rad - 0.3)
+        a.step_towards(e, max_rate, max_accel, dt)
+        v = _speed_towards(abs(e), max_rate, max_accel, dt)
+        b.step(v if e >= 0.0 else -v, max_accel, dt)
+        assert (a.angle_rad, a.rate_rad_s, a.accel_rad_s2) == (b.angle_rad, b.rate_rad_s, b.accel_rad_s2)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from math import acos, asin, atan2, cos, sin, sqrt, tan  # (per sample: a name, not an attribute)
 from typing import Any
 
 from mavgimbal.estimation.common import DEG, EstimatorBase, G
@@ -208,12 +209,16 @@ class TiltEstimator(EstimatorBase):
             return out
         aw, ax, ay, az = qa
         gw, gx, gy, gz = qg
-        w, x, y, z = q = (aw * gw - ax * gx - ay * gy - az * gz, aw * gx + ax * gw + ay * gz - az * gy,
-                          aw * gy - ax * gz + ay * gw + az * gx, aw * gz + ax * gy - ay * gx + az * gw)
+        # (one statement per component: CPython builds and unpacks a tuple for a 4-target assignment)
+        w = aw * gw - ax * gx - ay * gy - az * gz
+        x = aw * gx + ax * gw + ay * gz - az * gy
+        y = aw * gy - ax * gz + ay * gw + az * gx
+        z = aw * gz + ax * gy - ay * gx + az * gw
+        q = (w, x, y, z)
         # Z-Y-X pitch and roll (`common.quat_to_pitch_roll`, written out: every sample)
         sp = 2.0 * (w * y - x * z)
         sp = 1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp)
-        pitch, roll = math.asin(sp), math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        pitch, roll = asin(sp), atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         out = self._out_cache = (qa, qg, q, pitch, roll)
         return out
 
@@ -406,15 +411,21 @@ class TiltEstimator(EstimatorBase):
         w2 = wx * wx + wy * wy + wz * wz
         qw, qx, qy, qz = self.qg
         if w2 > 1e-24:  # (finite: the rates were range-tested above)
-            wn = math.sqrt(w2)
+            wn = sqrt(w2)
             h = 0.5 * wn * dt
-            c = math.cos(h)
-            s = math.sin(h) / wn
+            c = cos(h)
+            s = sin(h) / wn
             sx, sy, sz = s * wx, s * wy, s * wz
-            qw, qx, qy, qz = (qw * c - qx * sx - qy * sy - qz * sz, qw * sx + qx * c + qy * sz - qz * sy,
-                              qw * sy - qx * sz + qy * c + qz * sx, qw * sz + qx * sy - qy * sx + qz * c)
-            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
+            # (one statement per component: CPython builds and unpacks a tuple for a 4-target assignment)
+            pw = qw * c - qx * sx - qy * sy - qz * sz
+            px = qw * sx + qx * c + qy * sz - qz * sy
+            py = qw * sy - qx * sz + qy * c + qz * sx
+            pz = qw * sz + qx * sy - qy * sx + qz * c
+            n = 1.0 / sqrt(pw * pw + px * px + py * py + pz * pz)
+            qw = pw * n
+            qx = px * n
+            qy = py * n
+            qz = pz * n
             self.qg = (qw, qx, qy, qz)
         if not acc_ok:
             self.accepted = False
@@ -445,11 +456,11 @@ class TiltEstimator(EstimatorBase):
         sx, sy, sz = self._as
         s2 = sx * sx + sy * sy + sz * sz
         u2 = ux * ux + uy * uy + uz * uz
-        su = math.sqrt(s2 * u2)
+        su = sqrt(s2 * u2)
         cos_ang = (sx * ux + sy * uy + sz * uz) / su if su > 0.0 else 1.0
-        mag_err = abs(math.sqrt(u2 / s2) - 1.0) if s2 > 0.0 else 0.0
+        mag_err = abs(sqrt(u2 / s2) - 1.0) if s2 > 0.0 else 0.0
         self.gate_mag_err = mag_err
-        ang = math.acos(cos_ang) if cos_ang < 1.0 else 0.0
+        ang = acos(cos_ang) if cos_ang < 1.0 else 0.0
         self.gate_angle_rad = ang
         t_run = self._t_run + dt
         self._t_run = t_run
@@ -471,8 +482,13 @@ class TiltEstimator(EstimatorBase):
             accepted, reason = True, "rest"
         else:
             gate = self._gate_rad
-            if t_run - t_startup < self._tau_ramp and self._tau_start < self._tau_acc and not self._ramp_over:
-                tau = self._tau_of(t_run)
+            t = t_run - t_startup
+            if t < self._tau_ramp and self._tau_start < self._tau_acc and not self._ramp_over:
+                # the gravity low-pass's time constant on its ramp (`_tau_of`, written out: every sample
+                # while the ramp runs; its memo, for the gravity filter below)
+                tau_start = self._tau_start
+                tau = tau_start if t <= 0.0 else tau_start + (self._tau_acc - tau_start) * (t / self._tau_ramp)
+                self._tau_cache = (t_run, False, tau)
                 # while the low-pass is short, a deviation the gate lets through moves the estimate
                 # faster: a gate narrowed in proportion (down to a half) keeps what leaks the same
                 r = tau / self._tau_acc
@@ -534,13 +550,20 @@ class TiltEstimator(EstimatorBase):
                 self._as = (sx, sy, sz)
         else:
             t_run = self._t_run
+            b0, a1, a2 = self._bw_coef
             if self._bw_tau != self._tau_acc or t_run - t_startup < self._tau_ramp:
                 memo_t, memo_over, tau = self._tau_cache  # (the gate asked for it already, mostly)
                 if t_run != memo_t or self._ramp_over is not memo_over:
                     tau = self._tau_of(t_run)
                 if tau != self._bw_tau:
                     self._bw_tau = tau
-                    self._bw_coef = self._butter(tau, self._coef_dt)
+                    # `_butter(tau, dt)`, written out (every sample while the time constant ramps)
+                    c = _SQRT2 / (_TWO_PI * tau) * self._coef_dt
+                    c = tan(math.pi * (0.45 if 0.45 < c else c))  # min(c, 0.45)
+                    cc = c * c
+                    d = cc + _SQRT2 * c + 1.0
+                    b0, a1, a2 = cc / d, 2.0 * (cc - 1.0) / d, (1.0 - _SQRT2 * c + cc) / d
+                    self._bw_coef = (b0, a1, a2)
             if not accepted:
                 # a rejected sample is replaced by the current estimate (weighted): the filter coasts
                 w = self._w_rej
@@ -549,7 +572,6 @@ class TiltEstimator(EstimatorBase):
                 ez = sz + w * (ez - sz)
             # second-order Butterworth low-pass (direct form I): attenuates a bounded motion's
             # acceleration with the square of its frequency, no lag against rotation in this frame
-            b0, a1, a2 = self._bw_coef
             x1x, x2x, x1y, x2y, x1z, x2z, y1x, y2x, y1y, y2y, y1z, y2z = self._bw
             sx = b0 * (ex + 2.0 * x1x + x2x) - a1 * y1x - a2 * y2x
             sy = b0 * (ey + 2.0 * x1y + x2y) - a1 * y1y - a2 * y2y
@@ -566,20 +588,22 @@ class TiltEstimator(EstimatorBase):
         vx = sx + aw * tx + ayq * tz - azq * ty
         vy = sy + aw * ty + azq * tx - axq * tz
         vz = sz + aw * tz + axq * ty - ayq * tx
-        vn = math.sqrt(vx * vx + vy * vy + vz * vz)
+        vn = sqrt(vx * vx + vy * vy + vz * vz)
         c2 = 0.0
         if vn > 1e-6:
             vx, vy, vz = vx / vn, vy / vn, vz / vn
             c2 = 0.5 * (1.0 - vz)
         if not c2 <= 1e-12:  # (not NaN-safe by design: a NaN shows in the state rather than being skipped)
-            cw = math.sqrt(c2)
+            cw = sqrt(c2)
             cx = -0.5 * vy / cw
             cy = 0.5 * vx / cw
             # qa <- c ⊗ qa, c = (cw, cx, cy, 0)
-            aw, axq, ayq, azq = (cw * aw - cx * axq - cy * ayq, cw * axq + cx * aw - cy * azq,
-                                 cw * ayq + cx * azq + cy * aw, cw * azq + cx * ayq - cy * axq)
-            n = 1.0 / math.sqrt(aw * aw + axq * axq + ayq * ayq + azq * azq)
-            self.qa = (aw * n, axq * n, ayq * n, azq * n)
+            pw = cw * aw - cx * axq - cy * ayq
+            px = cw * axq + cx * aw - cy * azq
+            py = cw * ayq + cx * azq + cy * aw
+            pz = cw * azq + cx * ayq - cy * axq
+            n = 1.0 / sqrt(pw * pw + px * px + py * py + pz * pz)
+            self.qa = (pw * n, px * n, py * n, pz * n)
             # motion bias: the correction (earth frame, rad) is -R·b_err·dt, so b += -kb·R^T·δ (on samples
             # that passed the gate's tests; under averaging the correction carries the motion's
             # acceleration, unless the motion is mostly fast rotation, whose lever-arm acceleration turns
