@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import functools
 import math
-import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -81,30 +80,34 @@ _PLAIN_READ = tuple(not (1 <= i <= 12 or i in (_I_GPIO, _I_STATUS, _I_COMMAND)) 
 
 
 @functools.lru_cache(maxsize=64)
-def _read_plan(frames: tuple[int, ...]) -> tuple[Callable[[list[int]], tuple[int, ...]], int] | None:
+def _read_plan(frames: tuple[int, ...]) -> tuple[Callable[[int, list[int], list[int]], list[int]], int] | None:
     """How to answer `frames` from the register image at once, or None when they need `_frame`.
 
     Only for two or more frames that are all reads of output registers (each at most once: a second
-    read of one in the same transfer finds its ND cleared) and of plain registers. The plan is a
-    gather over `_out` (or the same words with ND set), followed by `_regs` at offset 12, and the ND
-    mask of the output registers it reads. Cached: the driver sends the same sample set every cycle.
+    read of one in the same transfer finds its ND cleared) and of plain registers. The plan is
+    `answer(pending, words, regs)`: the list [pending, the word each frame asks for...], whose last
+    entry is the next pending word, `words` being `_out` or the same words with ND set; and the ND
+    mask of the output registers read. `answer` is compiled from the frames' register indices (only
+    integers go into its source): a list display of subscripts costs a third of a generic gather, and
+    the driver sends the same sample set every cycle.
     """
     if len(frames) < 2:
         return None
     mask = 0
-    index = []
+    terms = []
     for din in frames:
         if 0x0200 <= din < 0x1800:
-            bit = 1 << (din >> 9)
-            if mask & bit:
+            i = din >> 9
+            if mask & 1 << i:
                 return None
-            mask |= bit
-            index.append(din >> 9)
+            mask |= 1 << i
+            terms.append(f"w[{i}]")
         elif 0 <= din < 0x4000 and _PLAIN_READ[din >> 9]:
-            index.append(12 + (din >> 9))
+            terms.append(f"r[{din >> 9}]")
         else:
             return None
-    return operator.itemgetter(*index), mask
+    answer = eval(f"lambda p, w, r: [p, {', '.join(terms)}]")  # integers only (see above)
+    return answer, mask
 
 
 # the 14-bit two's complement word of a code in -8192..8191, and the same with ND (bit 15) set: list
@@ -250,6 +253,8 @@ class SimulatedSpiBus:
         self.record = False  # keep `log` of (t_s, din, dout, speed_hz, stall_us) per frame
         self.log: list[tuple[float, int, int, int, float]] = []
         self.transfers = 0
+        self._plan_frames: tuple[int, ...] | None = None  # the last tuple of frames and its `_read_plan`
+        self._plan: tuple[Callable[[int, list[int], list[int]], list[int]], int] | None = None
 
     def configure(self, mode: int, speed_hz: int, stall_us: float) -> None:
         self.mode, self.speed_hz, self.stall_us = mode, int(speed_hz), float(stall_us)
@@ -262,20 +267,25 @@ class SimulatedSpiBus:
             sim._catch_up()
         if sim._busy or sim._faults_active:
             return self._transfer_special(frames)
-        plan = _read_plan(tuple(frames))
+        if frames is self._plan_frames:  # the same (immutable) frames as last time: the same plan
+            plan = self._plan
+        else:
+            plan = _read_plan(tuple(frames))
+            if type(frames) is tuple:
+                self._plan_frames, self._plan = frames, plan
         if plan is not None and sim._timing_ok and not sim._status and not sim._nd_all:
             # a sequence of reads of distinct output and plain registers (the driver's sample set): with
             # EA clear and the ND of its output registers all set or all clear, frame n + 1 carries
-            # each register's word (with ND when set), which one C-level gather picks from the register
-            # image; the reads clear the ND bits of the registers they read (ref §4.1)
-            gather, mask = plan
+            # each register's word (with ND when set), which the plan picks from the register image at
+            # once; the reads clear the ND bits of the registers they read (ref §4.1)
+            answer, mask = plan
             nd = sim._nd
             hit = nd & mask
             if hit == mask:
-                out = [sim._pending, *gather(sim._fresh + sim._regs)]
+                out = answer(sim._pending, sim._fresh, sim._regs)
                 sim._nd = nd ^ mask
             elif not hit:
-                out = [sim._pending, *gather(sim._out + sim._regs)]
+                out = answer(sim._pending, sim._out, sim._regs)
             else:
                 out = self._transfer_words(frames)
                 plan = None

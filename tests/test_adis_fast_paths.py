@@ -1,6 +1,6 @@
 """The per-sample short paths of the simulated part and of the driver give what the general paths give.
 
-* The bus answers a transfer of distinct output/plain register reads with one gather from the register
+* The bus answers a transfer of distinct output/plain register reads at once from the register
   image; every transfer must equal the part answering frame by frame through `_frame` (the one-frame
   pipeline of ref §2.2, ND per ref §4.1, EA from STATUS), with the same ND, STATUS and pipeline after.
 * The driver accepts the usual sample burst with comparisons only and decodes it with tables; every
@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
@@ -43,7 +44,7 @@ def _addr(name: str, odd: bool) -> int:
     return REGISTERS[name].addr + (1 if odd else 0)
 
 
-def _by_frame(sim: SimulatedAdis16350, frames: list[int]) -> list[int]:
+def _by_frame(sim: SimulatedAdis16350, frames: Sequence[int]) -> list[int]:
     """The part answering each frame through `_frame`: the general path, with nothing inlined."""
     sim._catch_up()
     out = []
@@ -72,11 +73,15 @@ def _twins(nd_scope: str, seed: int) -> tuple[SimClock, SimulatedAdis16350, Simu
     return clock, a, b
 
 
-def _random_frames(rng: np.random.Generator) -> list[int]:
+# one tuple, sent again and again as the driver does (the bus remembers the plan of the last tuple)
+SAMPLE_FRAMES = tuple(read_command(REGISTERS[n].addr) for n in SAMPLE_SET) + (0x0000,)
+
+
+def _random_frames(rng: np.random.Generator) -> Sequence[int]:
     kind = rng.integers(0, 5)
-    sample_set = [read_command(REGISTERS[n].addr) for n in SAMPLE_SET] + [0x0000]
+    sample_set = list(SAMPLE_FRAMES)
     if kind == 0:
-        return sample_set
+        return SAMPLE_FRAMES
     if kind == 1:  # reads only, some registers twice
         names = [str(rng.choice(OUTPUTS + PLAIN)) for _ in range(rng.integers(1, 12))]
         return [read_command(_addr(n, bool(rng.integers(0, 2)))) | int(rng.integers(0, 256))
@@ -119,12 +124,15 @@ def test_bus_transfers_equal_the_part_answering_frame_by_frame(nd_scope: str, se
         assert _state(fast) == _state(ref)
 
 
-def test_the_sample_set_is_answered_by_the_gather() -> None:
+def test_the_sample_set_is_answered_at_once() -> None:
     frames = tuple(read_command(REGISTERS[n].addr) for n in SAMPLE_SET) + (0x0000,)
     plan = _read_plan(frames)
     assert plan is not None
-    _, mask = plan
+    answer, mask = plan
     assert mask == sum(1 << (REGISTERS[n].addr >> 1) for n in SAMPLE_SET[:-1])
+    # the pending word, the eight output words, SMPL_PRD, then ENDURANCE (the next pending word)
+    words, regs = list(range(100, 112)), list(range(200, 232))
+    assert answer(7, words, regs) == [7, *range(101, 109), 200 + 0x1B, 200]
     # a register read twice, a STATUS read, a write: frame by frame
     again = frames[:3] + frames[1:2]
     assert _read_plan(again) is None
