@@ -756,18 +756,29 @@ class Adis16350:
             return ImuFault(now, ImuFaultKind.SUPPLY, f"supply {supply_v:.3f} V outside 4.75..5.25 V")
         signed = _SIGNED14
         m0, m1, m2, m3, m4, m5 = signed[gx], signed[gy], signed[gz], signed[ax], signed[ay], signed[az]
-        m = (m0, m1, m2, m3, m4, m5)
         p0, p1, p2, p3, p4, p5 = self._prev_motion
+        self._prev_motion = (m0, m1, m2, m3, m4, m5)
         if m0 != p0 and m1 != p1 and m2 != p2 and m3 != p3 and m4 != p4 and m5 != p5:
             # every channel moved: the common case, no counting needed
-            self._prev_motion = m
             if self._counting:
                 self._same_count = [0] * 6
                 self._counting = False
         else:
-            stuck = self._check_stuck(m)
-            if stuck is not None:
-                return ImuFault(now, ImuFaultKind.STUCK, stuck)
+            # Count, per motion channel, samples whose 14-bit value equals the previous one; the channel
+            # unchanged the longest (the first of equals) is STUCK once that reaches the limit. Written
+            # out here: some channel repeats in about half of all samples.
+            same = self._same_count
+            same[0] = same[0] + 1 if m0 == p0 else 0
+            same[1] = same[1] + 1 if m1 == p1 else 0
+            same[2] = same[2] + 1 if m2 == p2 else 0
+            same[3] = same[3] + 1 if m3 == p3 else 0
+            same[4] = same[4] + 1 if m4 == p4 else 0
+            same[5] = same[5] + 1 if m5 == p5 else 0
+            self._counting = True
+            top = max(same)
+            if top >= self._stuck_limit:
+                return ImuFault(now, ImuFaultKind.STUCK,
+                                f"{_MOTION_NAMES[same.index(top)]} unchanged for {top} samples")
         if temp != self._temp_word:
             self._temp_word = temp
             self._temp_c = TEMP_ZERO_C + (((temp & 0x0FFF) ^ 0x0800) - 0x0800) * TEMP_SCALE_C
@@ -807,26 +818,6 @@ class Adis16350:
                                 f"no new data for {stale_s * 1e3:.1f} ms (ND never set)")
             return ImuFault(now, ImuFaultKind.NO_NEW_DATA, "ND clear: no sample since the last read")
         return None
-
-    def _check_stuck(self, m: tuple[int, ...]) -> str | None:
-        """Count, per motion channel, samples whose 14-bit value equals the previous one; the channel
-        unchanged the longest (the first of equals) once that reaches the limit."""
-        m0, m1, m2, m3, m4, m5 = m
-        p0, p1, p2, p3, p4, p5 = self._prev_motion
-        same = self._same_count
-        # written out per channel: this runs whenever any channel repeats, in many samples
-        same[0] = same[0] + 1 if m0 == p0 else 0
-        same[1] = same[1] + 1 if m1 == p1 else 0
-        same[2] = same[2] + 1 if m2 == p2 else 0
-        same[3] = same[3] + 1 if m3 == p3 else 0
-        same[4] = same[4] + 1 if m4 == p4 else 0
-        same[5] = same[5] + 1 if m5 == p5 else 0
-        self._prev_motion = m
-        self._counting = True
-        top = max(same)
-        if top < self._stuck_limit:
-            return None
-        return f"{_MOTION_NAMES[same.index(top)]} unchanged for {top} samples"
 
     def _alarm(self, now: float) -> ImuFault:
         status = self.read_register("STATUS")
