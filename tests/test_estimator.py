@@ -346,6 +346,20 @@ def test_tilt_update_steps_equal_the_rotation_helpers(kind):
             assert est.qg == quat_integrate(q0, gyr[0] - b[0], gyr[1] - b[1], gyr[2] - b[2], dt)
             assert est.rate_rad_s == (gyr[0] - b[0], gyr[1] - b[1], gyr[2] - b[2])
         assert (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion)
+    # the pitch and roll attributes follow every change of the attitude: samples without a usable
+    # accelerometer (the strapdown step alone), without a period, a reset, a restored state
+    saved = est.state
+    for i in range(200):
+        acc = (math.nan, 0.0, -GRAVITY_M_S2) if i % 3 == 0 else (0.0, 0.0, -GRAVITY_M_S2)
+        est.update((0.5, -0.3, 0.2), acc, 0.0 if i % 7 == 0 else dt)
+        assert (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion)
+    moved = (est.pitch_rad, est.roll_rad)
+    est.state = saved
+    assert (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion) != moved
+    est.reset()
+    assert (est.pitch_rad, est.roll_rad) == (0.0, 0.0)
+    est.update((0.0, 0.0, 0.0), (3.0, 0.0, -GRAVITY_M_S2), dt)  # initialised tilted
+    assert est.pitch_rad != 0.0 and (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion)
 
 
 

@@ -194,11 +194,15 @@ class TiltEstimator(EstimatorBase):
         self.rejected_samples = 0
         self.gyro_saturated_samples = 0
         self.gaps = 0
+        self.pitch_rad = self.roll_rad = 0.0
+        self._outputs()
 
     # ------------------------------------------------------------ outputs
 
     def _outputs(self) -> tuple[Any, ...]:
-        """(qa, qg, qa ⊗ qg, pitch, roll), computed once per change of ``qa`` or ``qg``.
+        """(qa, qg, qa ⊗ qg, pitch, roll), computed once per change of ``qa`` or ``qg``; sets the
+        ``pitch_rad`` and ``roll_rad`` attributes (every change of ``qa`` or ``qg`` calls it: the
+        stabilizer reads them every sample, and an attribute costs less than a property).
 
         Both are immutable tuples, replaced whenever they change, and the cache holds the two it was
         computed from, so an identity test tells whether it still describes them.
@@ -220,23 +224,14 @@ class TiltEstimator(EstimatorBase):
         sp = 1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp)
         pitch, roll = asin(sp), atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         out = self._out_cache = (qa, qg, q, pitch, roll)
+        self.pitch_rad = pitch
+        self.roll_rad = roll
         return out
 
-    # (the cache test is repeated in each property: they are read several times per sample)
     @property
     def quaternion(self) -> tuple[float, float, float, float]:
         out = self._out_cache
         return out[2] if out[0] is self.qa and out[1] is self.qg else self._outputs()[2]
-
-    @property
-    def pitch_rad(self) -> float:
-        out = self._out_cache
-        return out[3] if out[0] is self.qa and out[1] is self.qg else self._outputs()[3]
-
-    @property
-    def roll_rad(self) -> float:
-        out = self._out_cache
-        return out[4] if out[0] is self.qa and out[1] is self.qg else self._outputs()[4]
 
     @property
     def bias_rad_s(self) -> tuple[float, float, float]:
@@ -326,6 +321,7 @@ class TiltEstimator(EstimatorBase):
         self._bw = (0.0, 0.0, 0.0, 0.0, -n, -n, 0.0, 0.0, 0.0, 0.0, -n, -n)
         self._initialized = True
         self._t_run = 0.0
+        self._outputs()
         return True
 
     def motion_uncompensated(self) -> None:
@@ -433,6 +429,7 @@ class TiltEstimator(EstimatorBase):
             self.rest = False
             self._t_rest = 0.0
             self.invalid_samples += 1
+            self._outputs()
             return
         # ---- the accelerometer in the ``qg`` frame (v' = v + w t + u x t, t = 2 u x v), its short low-pass
         tx = 2.0 * (qy * az - qz * ay)
@@ -604,6 +601,7 @@ class TiltEstimator(EstimatorBase):
             pz = cw * azq + cx * ayq - cy * axq
             n = 1.0 / sqrt(pw * pw + px * px + py * py + pz * pz)
             self.qa = (pw * n, px * n, py * n, pz * n)
+            w, x, y, z = self._outputs()[2]  # this sample's outputs, q = qa ⊗ qg
             # motion bias: the correction (earth frame, rad) is -R·b_err·dt, so b += -kb·R^T·δ (on samples
             # that passed the gate's tests; under averaging the correction carries the motion's
             # acceleration, unless the motion is mostly fast rotation, whose lever-arm acceleration turns
@@ -612,11 +610,12 @@ class TiltEstimator(EstimatorBase):
             if kb > 0.0 and ((reason == "accepted" and w2 < self._spin2)
                              or (reason == "averaging" and w2 > self._avg_rate2)):
                 dx, dy = 2.0 * cx, 2.0 * cy
-                w, x, y, z = self._outputs()[2]
                 # R^T (dx, dy, 0): rows of R^T are the columns of R
                 self.bx -= kb * ((1.0 - 2.0 * (y * y + z * z)) * dx + 2.0 * (x * y + w * z) * dy)
                 self.by -= kb * (2.0 * (x * y - w * z) * dx + (1.0 - 2.0 * (x * x + z * z)) * dy)
                 self.bz -= kb * (2.0 * (x * z + w * y) * dx + 2.0 * (y * z - w * x) * dy)
+        else:
+            self._outputs()  # this sample's outputs (``qg`` turned)
 
         # ---- rest bias learning, and the bias's bound
         if rest:
