@@ -326,6 +326,63 @@ def test_tilt_diagnostics_report_gate_and_bias():
     assert abs(est.pitch_rad) < 0.5 * DEG  # the push did not tilt the estimate
 
 
+
+@pytest.mark.parametrize("kind", ["tilt", "gimbal"])
+def test_tilt_update_steps_equal_the_rotation_helpers(kind):
+    """The strapdown step and the pitch/roll written out in the filter are exactly (bit for bit)
+    `rotations.quat_integrate` and `quat_to_pitch_roll`, for rates from none to fast."""
+    from mavgimbal.rotations import quat_integrate
+
+    rng = np.random.default_rng(SEED)
+    est = make_estimator(kind)
+    dt = 1 / 819.2
+    for i in range(3000):
+        scale = (0.0, 1e-13, 0.01, 1.0, 4.0)[i % 5]  # 1e-13 rad/s: below the step's 1e-12 threshold
+        gyr = tuple(float(x) for x in scale * rng.standard_normal(3))
+        acc = tuple(float(x) for x in (0.0, 0.0, -GRAVITY_M_S2) + 0.5 * rng.standard_normal(3))
+        q0, b = est.qg, est.bias_rad_s
+        est.update(gyr, acc, dt)
+        if i:  # (the first sample initialises the attitude)
+            assert est.qg == quat_integrate(q0, gyr[0] - b[0], gyr[1] - b[1], gyr[2] - b[2], dt)
+            assert est.rate_rad_s == (gyr[0] - b[0], gyr[1] - b[1], gyr[2] - b[2])
+        assert (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion)
+    # the pitch and roll attributes follow every change of the attitude: samples without a usable
+    # accelerometer (the strapdown step alone), without a period, a reset, a restored state
+    saved = est.state
+    for i in range(200):
+        acc = (math.nan, 0.0, -GRAVITY_M_S2) if i % 3 == 0 else (0.0, 0.0, -GRAVITY_M_S2)
+        est.update((0.5, -0.3, 0.2), acc, 0.0 if i % 7 == 0 else dt)
+        assert (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion)
+    moved = (est.pitch_rad, est.roll_rad)
+    est.state = saved
+    assert (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion) != moved
+    est.reset()
+    assert (est.pitch_rad, est.roll_rad) == (0.0, 0.0)
+    est.update((0.0, 0.0, 0.0), (3.0, 0.0, -GRAVITY_M_S2), dt)  # initialised tilted
+    assert est.pitch_rad != 0.0 and (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion)
+
+
+
+def test_gimbal_ramp_written_out_equals_tau_of_and_butter():
+    """While the staged start-up's time constant ramps, the filter's own computation of it and of the
+    Butterworth coefficients is `_tau_of` and `_butter`, bit for bit (the memo forgotten first)."""
+    rng = np.random.default_rng(SEED)
+    est = make_estimator("gimbal")
+    dt = 1 / 819.2
+    ramped = 0
+    for _ in range(int(3.0 / dt)):
+        gyr = tuple(float(x) for x in 0.01 * rng.standard_normal(3))
+        acc = tuple(float(x) for x in (0.0, 0.0, -GRAVITY_M_S2) + 0.05 * rng.standard_normal(3))
+        est.update(gyr, acc, dt)
+        if est._t_run > est._startup:
+            est._tau_cache = (math.nan, False, 0.0)
+            tau = est._tau_of(est._t_run)
+            assert est._tau_start < tau < est._tau_acc
+            assert est._bw_tau == tau and est._bw_coef == TiltEstimator._butter(tau, dt)
+            ramped += 1
+    assert ramped > 1000
+
+
 # ---------------------------------------------------------------- the paper's relations
 
 
