@@ -67,6 +67,25 @@ def _checksum(body: bytes) -> int:
     return reduce(xor, body, 0)
 
 
+# the XOR of a 16-bit word's two bytes (see `_fold_checksum`)
+_XOR16 = bytes((w >> 8) ^ (w & 0xFF) for w in range(65536))
+
+
+def _fold_checksum(body: bytes) -> int:
+    """`_checksum` of a reply (the feedback replies of every batch). XOR is associative:
+    the line's bytes read as one integer, folded onto themselves (halves, quarters,
+    ... down to 16 bits, a table for the last two bytes) give the byte-by-byte XOR in a few integer steps
+    instead of a function call per byte."""
+    if len(body) > 32:
+        return reduce(xor, body, 0)
+    x = int.from_bytes(body, "little")
+    x ^= x >> 128
+    x ^= x >> 64
+    x ^= x >> 32
+    x ^= x >> 16
+    return _XOR16[x & 0xFFFF]
+
+
 @dataclass
 class TwinAxisConfig:
     """One axis as set up for a gimbal motor (README "Motors": the parameters to set)."""
@@ -88,15 +107,18 @@ class TwinAxisConfig:
         object.__setattr__(self, name, value)
         object.__setattr__(self, "_loop", None)
 
-    def loop_constants(self) -> tuple[int, float, float, float, float, float, float, int]:
-        """(encoder direction, direction · 2π, torque limit Nm, vel_limit, vel_gain and vel_integrator_gain
-        per rad, encoder offset, cpr): what `TwinAxis.joint_rate` reads every sample, derived once per
-        configuration (each in the very operation the loop's equations use, so the results are the same)."""
+    def loop_constants(self) -> tuple[int, float, float, float, float, float, float, float, float, int]:
+        """(encoder direction, direction · 2π, ± the torque limit Nm, ± vel_limit, vel_gain and
+        vel_integrator_gain per rad, encoder offset, cpr): what `TwinAxis.joint_rate` reads every sample,
+        derived once per configuration (each in the very operation the loop's equations use, so the results
+        are the same)."""
         k = self._loop
         if k is None:
             d = self.encoder_direction
-            k = (d, d * TWO_PI, self.current_lim * self.torque_constant, self.vel_limit, self.vel_gain / TWO_PI,
-                 self.vel_integrator_gain / TWO_PI, self.encoder_offset_turns, self.cpr)
+            t_max = self.current_lim * self.torque_constant
+            lim = self.vel_limit
+            k = (d, d * TWO_PI, t_max, -t_max, lim, -lim, self.vel_gain / TWO_PI, self.vel_integrator_gain / TWO_PI,
+                 self.encoder_offset_turns, self.cpr)
             object.__setattr__(self, "_loop", k)
         return k
 
@@ -175,30 +197,36 @@ class TwinAxis:
         """The velocity loop over one plant step (runs per axis every sample: the configuration's constants
         come derived, `TwinAxisConfig.loop_constants`)."""
         c = self.c
-        d, d_two_pi, t_max, lim, kp, ki, offset_turns, cpr = c._loop or c.loop_constants()
+        d, d_two_pi, t_max, neg_t_max, lim, neg_lim, kp, ki, offset_turns, cpr = c._loop or c.loop_constants()
         if self.current_state != CLOSED_LOOP:
             self.torque_nm = 0.0
             new = rate_rad_s + dt_s * other_accel_rad_s2
         elif self.control_mode == 1:  # torque control
-            self.torque_nm = max(-t_max, min(t_max, self.input_torque))
+            self.torque_nm = max(neg_t_max, min(t_max, self.input_torque))
             new = rate_rad_s + dt_s * (d * self.torque_nm / inertia_kg_m2 + other_accel_rad_s2)
         else:
             vel = self.input_vel
-            target = d_two_pi * (lim if vel > lim else -lim if vel < -lim else vel)
+            target = d_two_pi * (lim if vel > lim else neg_lim if vel < neg_lim else vel)
             k = kp / inertia_kg_m2  # kp: Nm per rad/s
             integ = self.integrator_nm
             new = (rate_rad_s + dt_s * (k * target + integ / inertia_kg_m2 + other_accel_rad_s2)) / (1.0 + dt_s * k)
-            torque = kp * (target - new) + integ
-            if torque > t_max or torque < -t_max:
+            error = target - new
+            torque = kp * error + integ
+            if torque > t_max or torque < neg_t_max:
                 torque = math.copysign(t_max, torque)
                 new = rate_rad_s + dt_s * (torque / inertia_kg_m2 + other_accel_rad_s2)
                 self.integrator_nm = integ * 0.99  # 0.5.x: the integrator decays while the torque saturates
             else:
-                self.integrator_nm = integ + ki * (target - new) * dt_s
+                self.integrator_nm = integ + ki * error * dt_s
             self.torque_nm = torque
-        # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`)
-        self.pos_estimate = round((offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * cpr) / cpr
-        self.vel_estimate = d * new / TWO_PI
+        # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`);
+        # with the direction +1 the product by it is left out (1 · x is x, bit for bit)
+        if d == 1:
+            self.pos_estimate = round((offset_turns + (angle_rad + dt_s * new) / TWO_PI) * cpr) / cpr
+            self.vel_estimate = new / TWO_PI
+        else:
+            self.pos_estimate = round((offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * cpr) / cpr
+            self.vel_estimate = d * new / TWO_PI
         return new
 
 
@@ -364,12 +392,13 @@ class SimulatedOdrive:
         general = 0
         out = self._out
         reply_end = _REPLY_END
+        fold_checksum = _fold_checksum
         for line in pieces:
             action = cached(line)
             if action is not None:  # a request seen before (f, u, r lines repeat every batch)
                 if action.__class__ is TwinAxis:  # ``f <axis>*NN``: the feedback, answered here
                     body = b"%f %f" % (action.pos_estimate, action.vel_estimate)
-                    out.append(body + reply_end[reduce(xor, body, 0)])  # (`_checksum`, inlined)
+                    out.append(body + reply_end[fold_checksum(body)])
                 else:
                     action()
                 continue

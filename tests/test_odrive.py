@@ -4,6 +4,7 @@ states, every injected fault ending in failure flags and idle or held motors, th
 from __future__ import annotations
 
 import math
+import random
 
 import pytest
 
@@ -415,3 +416,34 @@ def test_a_clean_start_is_one_start():
     rig = Rig()
     rig.run(DRIVE, 1.0)
     assert rig.out.counters["restarts"] == 0 and rig.out.failure_flags() == GimbalDeviceError.NONE
+
+
+def test_the_folded_checksum_is_the_byte_by_byte_xor_at_every_length():
+    from functools import reduce
+    from operator import xor
+
+    from mavgimbal.motors import odrive as backend
+    from sitl import odrive as twin
+    rng = random.Random(7)
+    for n in range(0, 70):
+        for _ in range(50):
+            body = bytes(rng.randrange(256) for _ in range(n))
+            assert backend._fold_checksum(body) == twin._fold_checksum(body) == reduce(xor, body, 0)
+
+
+def test_the_joint_angles_of_plain_joints_equal_the_general_formula_bit_for_bit():
+    # joints counting up from a +0.0 zero skip two operations that change nothing; a −0.0 zero does not
+    from mavgimbal.link import MemoryTransport
+    clock = SimClock()
+    for params, plain in ((OdriveParams(), True),
+                          (OdriveParams(pitch=OdriveAxis(0, 1, -0.0), yaw=OdriveAxis(1, 1, 0.0)), False),
+                          (OdriveParams(pitch=OdriveAxis(0, -1, 0.25), yaw=OdriveAxis(1, 1, -2.0)), False)):
+        out = OdriveOutput(params, clock, MemoryTransport())
+        assert out._plain_joints is plain
+        for pos, vel, age in ((-0.0, 0.0, 0.0), (-0.0, -0.0, 0.003), (0.123456, -0.5, 0.004), (-3.5, 1e-9, 0.02)):
+            out._pos_turns, out._vel_turns = [pos, -pos], [vel, -vel]
+            out._feedback_t_s = clock.now_s() - age
+            a = min(age, 0.01)
+            expected = [ax.direction * (p + v * a - ax.zero_offset_turns) * 2.0 * math.pi
+                        for ax, p, v in ((params.pitch, pos, vel), (params.yaw, -pos, -vel))]
+            assert [x.hex() for x in out.joint_angles_rad()] == [x.hex() for x in expected]

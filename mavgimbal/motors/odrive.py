@@ -158,6 +158,25 @@ def checksum(body: bytes) -> int:
     return reduce(xor, body, 0)
 
 
+# the XOR of a 16-bit word's two bytes (see `_fold_checksum`)
+_XOR16 = bytes((w >> 8) ^ (w & 0xFF) for w in range(65536))
+
+
+def _fold_checksum(body: bytes) -> int:
+    """`checksum` of a reply (two feedback replies a batch). XOR is associative:
+    the line's bytes read as one integer, folded onto themselves (halves, quarters,
+    ... down to 16 bits, a table for the last two bytes) give the byte-by-byte XOR in a few integer steps
+    instead of a function call per byte."""
+    if len(body) > 32:
+        return reduce(xor, body, 0)
+    x = int.from_bytes(body, "little")
+    x ^= x >> 128
+    x ^= x >> 64
+    x ^= x >> 32
+    x ^= x >> 16
+    return _XOR16[x & 0xFFFF]
+
+
 def encode_line(command: str, with_checksum: bool) -> bytes:
     body = command.encode("ascii")
     return body + b"*%d\n" % checksum(body) if with_checksum else body + b"\n"
@@ -338,7 +357,7 @@ class StartupFailed(Exception):
 
 _RETRY_S = 0.5  # a lost line is tried again this often
 # read every control cycle: module constants, not an enum class attribute each time
-_RUNNING = Phase.RUNNING
+_RUNNING, _LOST = Phase.RUNNING, Phase.LOST
 _OFF, _DRIVE, _NEUTRAL = MotorState.OFF, MotorState.DRIVE, MotorState.NEUTRAL
 _isfinite = math.isfinite
 _MAX_EXTRAPOLATION_S = 0.01  # an older report (a late reply) is not carried further
@@ -369,6 +388,10 @@ class OdriveOutput:
         # each joint's encoder direction and zero (turns), read every control cycle
         self._joint_zero = (params.pitch.direction, params.pitch.zero_offset_turns, params.yaw.direction,
                             params.yaw.zero_offset_turns)
+        # both joints counting up from a +0.0 zero: `joint_angles_rad` leaves out the product by +1 and the
+        # subtraction of +0.0 (x · 1 and x − 0.0 are x, bit for bit; not so x − (−0.0) for x = −0.0)
+        self._plain_joints = all(ax.direction == 1 and math.copysign(1.0, ax.zero_offset_turns) > 0.0
+                                 and ax.zero_offset_turns == 0.0 for ax in (params.pitch, params.yaw))
         self._rx = bytearray()
         self.phase = Phase.STARTING
         self.reason = "starting"
@@ -449,6 +472,8 @@ class OdriveOutput:
         age = self.clock.now_s() - self._feedback_t_s
         age = 0.0 if age < 0.0 else (_MAX_EXTRAPOLATION_S if age > _MAX_EXTRAPOLATION_S else age)
         vp, vy = self._vel_turns
+        if self._plain_joints:
+            return ((pp + vp * age) * TWO_PI, (py + vy * age) * TWO_PI)
         dp, zp, dy, zy = self._joint_zero
         return (dp * (pp + vp * age - zp) * TWO_PI, dy * (py + vy * age - zy) * TWO_PI)
 
@@ -487,7 +512,7 @@ class OdriveOutput:
 
     def _receive(self, now: float) -> bool:
         """Read and handle every complete reply line; False if the transport failed."""
-        if self.phase is Phase.LOST:
+        if self.phase is _LOST:
             return True
         try:
             data = self.transport.read()
@@ -563,7 +588,7 @@ class OdriveOutput:
         b, star_b, ck_b = line_b.rpartition(b"*")
         if not (star_a and star_b and _SPACE in a and _SPACE in b and a[0] in _FEEDBACK_START
                 and b[0] in _FEEDBACK_START
-                and ck_a == _DECIMAL[reduce(xor, a, 0)] and ck_b == _DECIMAL[reduce(xor, b, 0)]):  # (`checksum`)
+                and ck_a == _DECIMAL[_fold_checksum(a)] and ck_b == _DECIMAL[_fold_checksum(b)]):
             return False
         self._last_reply_s = now
         if self._outstanding > 0:
