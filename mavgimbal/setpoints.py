@@ -46,6 +46,7 @@ Per cycle the shaper works on plain floats (it runs at the IMU rate, 819.2 Hz).
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from mavgimbal.rotations import wrap_pi
@@ -87,6 +88,7 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 # costs a descriptor call (CPython 3.11), several per control cycle.
 _ANGLE, _RATE, _NEUTRAL, _RETRACT = SetpointMode.ANGLE, SetpointMode.RATE, SetpointMode.NEUTRAL, SetpointMode.RETRACT
 _VEHICLE, _EARTH = YawFrame.VEHICLE, YawFrame.EARTH
+_pack6 = struct.Struct("6d").pack  # six floats as their bits
 _PI, _TWO_PI = math.pi, 2.0 * math.pi  # `wrap_pi`'s, where `update` writes it out (every cycle)
 
 
@@ -233,11 +235,15 @@ class SetpointShaper:
         self.yaw_vehicle_rate_rad_s: float | None = 0.0
         self.yaw_earth_rad: float | None = None
         self.yaw_earth_rate_rad_s: float | None = None
+        # (setpoint, dt) of an update that left every state as it was: the references at rest at their
+        # targets, where the same inputs leave them again (`update`); None otherwise
+        self._still: tuple[GimbalSetpoint, float] | None = None
 
     def apply_params(self, params: ShaperParams) -> None:
         """New limits, slew rates and positions from the next cycle on; the references keep their state
         (a new limit is reached at the slew limits, not in a step)."""
         self.params = params
+        self._still = None
 
     def apply_config(self, section_cfg: dict, path: str = "setpoints") -> None:
         """`apply_params` from a validated CONFIG section (ConfigError as `ShaperParams.from_config`)."""
@@ -278,6 +284,7 @@ class SetpointShaper:
         self.stabilize = True
         self.yaw_frame = YawFrame.VEHICLE
         self._initialized = True
+        self._still = None
 
     def update(self, sp: GimbalSetpoint, now_s: float, dt_s: float, camera_pitch_rad: float,
                camera_yaw_vehicle_rad: float, frame_pitch_rad: float, frame_yaw_rad: float,
@@ -289,7 +296,39 @@ class SetpointShaper:
         references change space (into and out of retract, or a frame switch that lacks the heading).
         `heading_rad` is the vehicle's heading, None when unknown or stale; `heading_rate_rad_s` its
         earth-frame rate (None/NaN: unknown, taken as 0 for the frame conversions).
+
+        A gimbal mostly holds a setpoint: once the references have come to rest at its targets, an
+        update leaves every state exactly as it was. When the last update did that, with the same
+        setpoint value, the same `dt_s` and the yaw reference in the vehicle frame (where neither the
+        clock nor the heading moves it: no rate to expire, no heading to follow), this one would too, and
+        only the yaw reference's earth-frame view, which follows the heading, is computed.
         """
+        still = self._still
+        if still is not None and sp is still[0] and dt_s == still[1]:
+            self._yaw_views(False, heading_rad, heading_rate_rad_s)
+            return
+        pr, yr = self.pitch_ref, self.yaw_ref
+        before = (pr.angle_rad, pr.rate_rad_s, pr.accel_rad_s2, yr.angle_rad, yr.rate_rad_s, yr.accel_rad_s2,
+                  self.at_pitch_limit, self.at_yaw_limit, self.yaw_earth_unavailable, self.rates_expired,
+                  self.mode, self.stabilize, self.yaw_frame, self._initialized)
+        self._advance(sp, now_s, dt_s, camera_pitch_rad, camera_yaw_vehicle_rad, frame_pitch_rad, frame_yaw_rad,
+                      heading_rad, heading_rate_rad_s)
+        mode = sp.mode
+        after = (pr.angle_rad, pr.rate_rad_s, pr.accel_rad_s2, yr.angle_rad, yr.rate_rad_s, yr.accel_rad_s2,
+                 self.at_pitch_limit, self.at_yaw_limit, self.yaw_earth_unavailable, self.rates_expired,
+                 self.mode, self.stabilize, self.yaw_frame, self._initialized)
+        # (the six floats compared bit for bit: 0.0 == -0.0, and a NaN equals nothing)
+        if (self.yaw_frame is _VEHICLE and (mode is _NEUTRAL or mode is _RETRACT or (
+                mode is _ANGLE and sp.pitch_rad is not None and sp.yaw_rad is not None))
+                and after == before and _pack6(*after[:6]) == _pack6(*before[:6])):
+            self._still = (sp, dt_s)
+        else:
+            self._still = None
+
+    def _advance(self, sp: GimbalSetpoint, now_s: float, dt_s: float, camera_pitch_rad: float,
+                 camera_yaw_vehicle_rad: float, frame_pitch_rad: float, frame_yaw_rad: float,
+                 heading_rad: float | None, heading_rate_rad_s: float | None) -> None:
+        """`update`'s cycle, in full."""
         p = self.params
         if not self._initialized:
             self.reset(camera_pitch_rad, camera_yaw_vehicle_rad)
@@ -418,8 +457,15 @@ class SetpointShaper:
                                                 below, above)
         if continuous or earth:
             ax.angle_rad = wrap_pi(ax.angle_rad)
+        self._yaw_views(earth, heading_rad, hr)
 
-        # ---- the yaw reference in both frames, where the heading allows
+    def _yaw_views(self, earth: bool, heading_rad: float | None, heading_rate_rad_s: float | None) -> None:
+        """The yaw reference in both frames, where the heading allows (`heading_rate_rad_s` None or NaN:
+        taken as 0)."""
+        ax = self.yaw_ref
+        hr = heading_rate_rad_s if heading_rate_rad_s is not None else 0.0
+        if not math.isfinite(hr):
+            hr = 0.0
         if earth:
             self.yaw_earth_rad = ax.angle_rad
             self.yaw_earth_rate_rad_s = ax.rate_rad_s

@@ -432,3 +432,91 @@ def test_step_towards_is_speed_towards_then_step(error, rate, max_rate, max_acce
         v = _speed_towards(abs(e), max_rate, max_accel, dt)
         b.step(v if e >= 0.0 else -v, max_accel, dt)
         assert (a.angle_rad, a.rate_rad_s, a.accel_rad_s2) == (b.angle_rad, b.rate_rad_s, b.accel_rad_s2)
+
+
+def _observed(s: SetpointShaper) -> tuple:
+    """Everything an update leaves behind, floats by their bits (0.0 and -0.0 differ, NaN equals NaN)."""
+    import struct
+
+    def bits(x):
+        return None if x is None else struct.pack("d", x)
+
+    refs = [bits(v) for ax in (s.pitch_ref, s.yaw_ref) for v in (ax.angle_rad, ax.rate_rad_s, ax.accel_rad_s2)]
+    views = [bits(v) for v in (s.yaw_vehicle_rad, s.yaw_vehicle_rate_rad_s, s.yaw_earth_rad,
+                               s.yaw_earth_rate_rad_s)]
+    return (*refs, *views, s.at_pitch_limit, s.at_yaw_limit, s.yaw_earth_unavailable, s.rates_expired, s.mode,
+            s.stabilize, s.yaw_frame)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(step, st.integers(1, 900), st.sampled_from(["none", "fixed", "turning"]),
+                          st.sampled_from([DT, DT, 2 * DT]), st.booleans()), min_size=1, max_size=6),
+       st.booleans())
+def test_an_update_at_rest_on_the_target_equals_the_full_update(steps, continuous):
+    """The shortcut for references at rest at their targets (the same setpoint value held) leaves every
+    state and output exactly as the full cycle does: one shaper takes it, the other is made to run the
+    full cycle every time, through setpoint changes, headings that come and go or turn, a changed cycle
+    time and new parameters."""
+    params = ShaperParams(yaw_continuous=continuous)
+    fast, full = SetpointShaper(params), SetpointShaper(params)
+    meas = dict(camera_pitch_rad=D(-3.0), camera_yaw_vehicle_rad=D(2.0), frame_pitch_rad=D(-1.0),
+                frame_yaw_rad=D(1.5))
+    t = 0.0
+    for sp, cycles, heading, dt, new_params in steps:
+        if new_params:
+            changed = ShaperParams(yaw_continuous=continuous, neutral_pitch_rad=D(-10.0))
+            fast.apply_params(changed)
+            full.apply_params(changed)
+        for _ in range(cycles):
+            t += dt
+            h = None if heading == "none" else D(35.0) if heading == "fixed" else D(35.0) + 0.3 * t
+            hr = None if heading == "none" else 0.0 if heading == "fixed" else 0.3
+            fast.update(sp, t, dt, **meas, heading_rad=h, heading_rate_rad_s=hr)
+            full._still = None
+            full.update(sp, t, dt, **meas, heading_rad=h, heading_rate_rad_s=hr)
+            assert _observed(fast) == _observed(full)
+
+
+def test_a_held_setpoint_takes_the_shortcut_once_the_references_rest():
+    s = SetpointShaper(P)
+    sp = angle(pitch=D(-20.0), yaw=D(30.0))
+    meas = dict(camera_pitch_rad=0.0, camera_yaw_vehicle_rad=0.0, frame_pitch_rad=0.0, frame_yaw_rad=0.0)
+    t = 0.0
+    for _ in range(int(5.0 / DT)):  # long enough to arrive and come to rest
+        t += DT
+        s.update(sp, t, DT, **meas, heading_rad=D(10.0), heading_rate_rad_s=0.0)
+    assert s._still is not None and s.pitch_rad == D(-20.0) and s.pitch_rate_rad_s == 0.0
+    s.update(sp, t + DT, DT, **meas, heading_rad=D(11.0), heading_rate_rad_s=0.1)
+    assert s.yaw_earth_rad == pytest.approx(wrap_pi(D(30.0) + D(11.0)), abs=1e-12)
+    assert s.yaw_earth_rate_rad_s == 0.1
+    same = angle(pitch=D(-20.0), yaw=D(30.0))  # an equal value, another object: the full cycle runs
+    s.update(same, t + 2 * DT, DT, **meas, heading_rad=D(11.0))
+    assert s._still is not None and s._still[0] is same  # (it found nothing moved, and holds the new one)
+    s.apply_params(ShaperParams(pitch_max_rad=D(-30.0)))  # a new limit below the target: it must move
+    s.update(same, t + 3 * DT, DT, **meas, heading_rad=D(11.0))
+    assert s.pitch_rate_rad_s < 0.0 and s.at_pitch_limit
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+@pytest.mark.parametrize("heading", ["none", "fixed", "turning"])
+@pytest.mark.parametrize("sp", [angle(pitch=D(-20.0), yaw=D(30.0)),
+                                angle(pitch=D(-20.0), yaw=D(30.0), frame=YawFrame.EARTH),
+                                angle(pitch=D(10.0)), rate(pitch_rate=0.0, yaw_rate=0.0),
+                                GimbalSetpoint(SetpointMode.NEUTRAL), GimbalSetpoint(SetpointMode.RETRACT),
+                                GimbalSetpoint(SetpointMode.HOLD)])
+def test_a_long_hold_with_the_shortcut_equals_the_full_update(sp, heading, continuous):
+    """Each mode and frame held long enough for the references to come to rest (where the shortcut may
+    start), against the full cycle every time."""
+    params = ShaperParams(yaw_continuous=continuous)
+    fast, full = SetpointShaper(params), SetpointShaper(params)
+    meas = dict(camera_pitch_rad=D(-3.0), camera_yaw_vehicle_rad=D(2.0), frame_pitch_rad=D(-1.0),
+                frame_yaw_rad=D(1.5))
+    t = 0.0
+    for _ in range(int(6.0 / DT)):
+        t += DT
+        h = None if heading == "none" else D(35.0) if heading == "fixed" else D(35.0) + 0.3 * t
+        hr = None if heading == "none" else 0.0 if heading == "fixed" else 0.3
+        fast.update(sp, t, DT, **meas, heading_rad=h, heading_rate_rad_s=hr)
+        full._still = None
+        full.update(sp, t, DT, **meas, heading_rad=h, heading_rate_rad_s=hr)
+        assert _observed(fast) == _observed(full)
