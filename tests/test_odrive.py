@@ -150,6 +150,23 @@ def test_a_watchdog_switched_on_later_runs_out_on_time():
 
 
 def test_the_backend_reads_a_batch_the_same_whole_or_split_across_reads():
+    # a batch that arrives whole takes a short way; split, it goes line by line: the same end, also for
+    # feedback that is not finite (kept out) or huge
+    odd = []
+    for bodies in ((b"-inf 0.500000", b"0.125000 0.000000"), (b"0.125000 0.000000", b"-nan 0.000000"),
+                   (b"1e308 1e308", b"0.125000 0.000000")):
+        replies = b"".join(b"%s*%d\r\n" % (body, checksum(body)) for body in bodies) + b"0*48\r\n"
+        seen = []
+        for cut in (None, 9):
+            rig = Rig()
+            rig.run(DRIVE, 0.5)
+            for part in ((replies,) if cut is None else (replies[:cut], replies[cut:])):
+                rig.line.inbox += part
+                rig.out._receive(rig.clock.now_s())
+            seen.append((rig.out.joint_angles_rad(), rig.out._pos_turns, dict(rig.out.counters)))
+        assert seen[0] == seen[1]
+        odd.append(seen[0][1])
+    assert odd[0][1] == odd[1][0] == 0.125 and odd[2] == [1e308, 0.125]
     replies = b"".join(b"%s*%d\r\n" % (body, checksum(body)) for body in (b"0.250000 -0.125000", b"-0.500000 0.062500"))
     replies += b"0*48\r\n"
     seen = []
@@ -428,7 +445,10 @@ def test_the_folded_checksum_is_the_byte_by_byte_xor_at_every_length():
     for n in range(0, 70):
         for _ in range(50):
             body = bytes(rng.randrange(256) for _ in range(n))
-            assert backend._fold_checksum(body) == twin._fold_checksum(body) == reduce(xor, body, 0)
+            other = bytes(rng.randrange(256) for _ in range(rng.randrange(40)))
+            assert twin._fold_checksum(body) == reduce(xor, body, 0)
+            assert backend._checksum_pair(body, other) == (reduce(xor, body, 0), reduce(xor, other, 0))
+            assert backend._checksum_pair(other, body) == (reduce(xor, other, 0), reduce(xor, body, 0))
 
 
 def test_the_joint_angles_of_plain_joints_equal_the_general_formula_bit_for_bit():

@@ -158,23 +158,24 @@ def checksum(body: bytes) -> int:
     return reduce(xor, body, 0)
 
 
-# the XOR of a 16-bit word's two bytes (see `_fold_checksum`)
+# the XOR of a 16-bit word's two bytes (see `_checksum_pair`)
 _XOR16 = bytes((w >> 8) ^ (w & 0xFF) for w in range(65536))
 
 
-def _fold_checksum(body: bytes) -> int:
-    """`checksum` of a reply (two feedback replies a batch). XOR is associative:
-    the line's bytes read as one integer, folded onto themselves (halves, quarters,
-    ... down to 16 bits, a table for the last two bytes) give the byte-by-byte XOR in a few integer steps
-    instead of a function call per byte."""
-    if len(body) > 32:
-        return reduce(xor, body, 0)
-    x = int.from_bytes(body, "little")
+def _checksum_pair(a: bytes, b: bytes) -> tuple[int, int]:
+    """`checksum` of two lines at once (a batch's two feedback replies). XOR is associative: each line's
+    bytes read as an integer, the second in the next 256 bits, folded onto themselves (halves, quarters,
+    ... down to 16 bits per line, a table for the last two bytes) give the byte-by-byte XORs in a few
+    integer steps instead of a function call per byte (for a short line, as a velocity value, the calls
+    cost less than the steps)."""
+    if len(a) > 32 or len(b) > 32:
+        return reduce(xor, a, 0), reduce(xor, b, 0)
+    x = int.from_bytes(a, "little") | int.from_bytes(b, "little") << 256
     x ^= x >> 128
     x ^= x >> 64
     x ^= x >> 32
     x ^= x >> 16
-    return _XOR16[x & 0xFFFF]
+    return _XOR16[x & 0xFFFF], _XOR16[x >> 256 & 0xFFFF]
 
 
 def encode_line(command: str, with_checksum: bool) -> bytes:
@@ -587,8 +588,10 @@ class OdriveOutput:
         a, star_a, ck_a = line_a.rpartition(b"*")
         b, star_b, ck_b = line_b.rpartition(b"*")
         if not (star_a and star_b and _SPACE in a and _SPACE in b and a[0] in _FEEDBACK_START
-                and b[0] in _FEEDBACK_START
-                and ck_a == _DECIMAL[_fold_checksum(a)] and ck_b == _DECIMAL[_fold_checksum(b)]):
+                and b[0] in _FEEDBACK_START):
+            return False
+        x_a, x_b = _checksum_pair(a, b)
+        if ck_a != _DECIMAL[x_a] or ck_b != _DECIMAL[x_b]:
             return False
         self._last_reply_s = now
         if self._outstanding > 0:
