@@ -448,6 +448,21 @@ def _observed(s: SetpointShaper) -> tuple:
             s.stabilize, s.yaw_frame)
 
 
+def _hold_both(fast: SetpointShaper, full: SetpointShaper, sp: GimbalSetpoint, t: float, dt: float, cycles: int,
+               heading: str, meas: dict) -> float:
+    """`sp` held for `cycles` updates of both shapers, `full` made to run the full cycle every time, their
+    states compared after each; the heading "none", "fixed" (35°) or "turning" (0.3 rad/s). The end time."""
+    for _ in range(cycles):
+        t += dt
+        h = None if heading == "none" else D(35.0) if heading == "fixed" else D(35.0) + 0.3 * t
+        hr = None if heading == "none" else 0.0 if heading == "fixed" else 0.3
+        fast.update(sp, t, dt, **meas, heading_rad=h, heading_rate_rad_s=hr)
+        full._still = None
+        full.update(sp, t, dt, **meas, heading_rad=h, heading_rate_rad_s=hr)
+        assert _observed(fast) == _observed(full)
+    return t
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(step, st.integers(1, 900), st.sampled_from(["none", "fixed", "turning"]),
                           st.sampled_from([DT, DT, 2 * DT]), st.booleans()), min_size=1, max_size=6),
@@ -467,14 +482,7 @@ def test_an_update_at_rest_on_the_target_equals_the_full_update(steps, continuou
             changed = ShaperParams(yaw_continuous=continuous, neutral_pitch_rad=D(-10.0))
             fast.apply_params(changed)
             full.apply_params(changed)
-        for _ in range(cycles):
-            t += dt
-            h = None if heading == "none" else D(35.0) if heading == "fixed" else D(35.0) + 0.3 * t
-            hr = None if heading == "none" else 0.0 if heading == "fixed" else 0.3
-            fast.update(sp, t, dt, **meas, heading_rad=h, heading_rate_rad_s=hr)
-            full._still = None
-            full.update(sp, t, dt, **meas, heading_rad=h, heading_rate_rad_s=hr)
-            assert _observed(fast) == _observed(full)
+        t = _hold_both(fast, full, sp, t, dt, cycles, heading, meas)
 
 
 def test_a_held_setpoint_takes_the_shortcut_once_the_references_rest():
@@ -511,12 +519,4 @@ def test_a_long_hold_with_the_shortcut_equals_the_full_update(sp, heading, conti
     fast, full = SetpointShaper(params), SetpointShaper(params)
     meas = dict(camera_pitch_rad=D(-3.0), camera_yaw_vehicle_rad=D(2.0), frame_pitch_rad=D(-1.0),
                 frame_yaw_rad=D(1.5))
-    t = 0.0
-    for _ in range(int(6.0 / DT)):
-        t += DT
-        h = None if heading == "none" else D(35.0) if heading == "fixed" else D(35.0) + 0.3 * t
-        hr = None if heading == "none" else 0.0 if heading == "fixed" else 0.3
-        fast.update(sp, t, DT, **meas, heading_rad=h, heading_rate_rad_s=hr)
-        full._still = None
-        full.update(sp, t, DT, **meas, heading_rad=h, heading_rate_rad_s=hr)
-        assert _observed(fast) == _observed(full)
+    _hold_both(fast, full, sp, 0.0, DT, int(6.0 / DT), heading, meas)
