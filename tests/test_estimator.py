@@ -326,7 +326,6 @@ def test_tilt_diagnostics_report_gate_and_bias():
     assert abs(est.pitch_rad) < 0.5 * DEG  # the push did not tilt the estimate
 
 
-
 @pytest.mark.parametrize("kind", ["tilt", "gimbal"])
 def test_tilt_update_steps_equal_the_rotation_helpers(kind):
     """The strapdown step and the pitch/roll written out in the filter are exactly (bit for bit)
@@ -360,7 +359,6 @@ def test_tilt_update_steps_equal_the_rotation_helpers(kind):
     assert (est.pitch_rad, est.roll_rad) == (0.0, 0.0)
     est.update((0.0, 0.0, 0.0), (3.0, 0.0, -GRAVITY_M_S2), dt)  # initialised tilted
     assert est.pitch_rad != 0.0 and (est.pitch_rad, est.roll_rad) == quat_to_pitch_roll(*est.quaternion)
-
 
 
 def test_gimbal_ramp_written_out_equals_tau_of_and_butter():

@@ -78,7 +78,6 @@ def test_feedforward_is_eq_15_16_of_the_time_aligned_carrier_rates():
     assert (cmd.pitch_joint_rate_rad_s, cmd.yaw_joint_rate_rad_s) == pytest.approx(expected, rel=1e-6)
 
 
-
 def test_the_cycle_written_out_equals_the_helpers():
     """What `update` writes out for speed is the helpers it stands for, bit for bit: `wrap_pi` of the
     heading and camera yaws, `inv_cos_limited` in the heading joint's feedforward, a MotorCommand."""
