@@ -179,28 +179,9 @@ class _Axis:
 
     def step_towards(self, error_rad: float, max_rate_rad_s: float, max_accel_rad_s2: float, dt_s: float) -> None:
         """`step` towards a target `error_rad` away, at the fastest speed from which it can still stop
-        there: ``step(±_speed_towards(|error_rad|, ...), ...)``, the two written out in one (every
-        control cycle, for each axis with a target)."""
-        d = abs(error_rad)
-        if d <= 0.0:
-            v = 0.0
-        else:
-            half = 0.5 * max_accel_rad_s2 * dt_s
-            v = math.sqrt(half * half + 2.0 * max_accel_rad_s2 * d) - half
-            if v > max_rate_rad_s:
-                v = max_rate_rad_s
-            d = d / dt_s
-            if d < v:
-                v = d
-        dv = (v if error_rad >= 0.0 else -v) - self.rate_rad_s
-        lim = max_accel_rad_s2 * dt_s
-        if dv > lim:
-            dv = lim
-        elif dv < -lim:
-            dv = -lim
-        self.accel_rad_s2 = dv / dt_s
-        self.rate_rad_s = rate = self.rate_rad_s + dv
-        self.angle_rad += rate * dt_s
+        there (`_speed_towards`)."""
+        v = _speed_towards(abs(error_rad), max_rate_rad_s, max_accel_rad_s2, dt_s)
+        self.step(v if error_rad >= 0.0 else -v, max_accel_rad_s2, dt_s)
 
 
 class SetpointShaper:

@@ -219,14 +219,9 @@ class TwinAxis:
             else:
                 self.integrator_nm = integ + ki * error * dt_s
             self.torque_nm = torque
-        # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`);
-        # with the direction +1 the product by it is left out (1 · x is x, bit for bit)
-        if d == 1:
-            self.pos_estimate = round((offset_turns + (angle_rad + dt_s * new) / TWO_PI) * cpr) / cpr
-            self.vel_estimate = new / TWO_PI
-        else:
-            self.pos_estimate = round((offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * cpr) / cpr
-            self.vel_estimate = d * new / TWO_PI
+        # the encoder sees the joint where this step leaves it (the plant integrates the angle with `new`)
+        self.pos_estimate = round((offset_turns + d * (angle_rad + dt_s * new) / TWO_PI) * cpr) / cpr
+        self.vel_estimate = d * new / TWO_PI
         return new
 
 

@@ -394,7 +394,7 @@ class Simulation:
             self.autopilot.step(now_s, truth)
         if self.ground_station is not None:
             self.ground_station.step(now_s)
-        elif self.app.protocol.setpoint is not self._followed_setpoint:  # (a new setpoint value: see there)
+        else:
             self._follow_protocol_target(now_s)
         self.app.step()
         if self.motor_twin is not None:
@@ -410,19 +410,8 @@ class Simulation:
         self.last_camera_rad = (cam_pitch, cam_yaw)
         self.last_error_rad = (err_pitch, err_yaw)
         if t_motion >= self._settle_s:
-            # (`_RmsMax.add` of the two errors, inlined: they run every step)
-            st = self.los_pitch
-            st.n += 1
-            st.sum_sq += err_pitch * err_pitch
-            x = abs(err_pitch)
-            if x > st.max_abs:
-                st.max_abs = x
-            st = self.los_heading
-            st.n += 1
-            st.sum_sq += err_yaw * err_yaw
-            x = abs(err_yaw)
-            if x > st.max_abs:
-                st.max_abs = x
+            self.los_pitch.add(err_pitch)
+            self.los_heading.add(err_yaw)
             mean = self._carrier_mean
             self._carrier_roll.add(truth.roll_rad - mean[0])
             self._carrier_pitch.add(truth.pitch_rad - mean[1])

@@ -451,15 +451,14 @@ def test_the_folded_checksum_is_the_byte_by_byte_xor_at_every_length():
             assert backend._checksum_pair(other, body) == (reduce(xor, other, 0), reduce(xor, body, 0))
 
 
-def test_the_joint_angles_of_plain_joints_equal_the_general_formula_bit_for_bit():
-    # joints counting up from a +0.0 zero skip two operations that change nothing; a −0.0 zero does not
+def test_the_joint_angles_are_the_encoder_formula_bit_for_bit():
+    # joint = direction · (pos_estimate + vel_estimate · age − zero_offset_turns) · 2π, for either
+    # direction and for zeros of +0.0, −0.0 and others
     from mavgimbal.link import MemoryTransport
     clock = SimClock()
-    for params, plain in ((OdriveParams(), True),
-                          (OdriveParams(pitch=OdriveAxis(0, 1, -0.0), yaw=OdriveAxis(1, 1, 0.0)), False),
-                          (OdriveParams(pitch=OdriveAxis(0, -1, 0.25), yaw=OdriveAxis(1, 1, -2.0)), False)):
+    for params in (OdriveParams(), OdriveParams(pitch=OdriveAxis(0, 1, -0.0), yaw=OdriveAxis(1, 1, 0.0)),
+                   OdriveParams(pitch=OdriveAxis(0, -1, 0.25), yaw=OdriveAxis(1, 1, -2.0))):
         out = OdriveOutput(params, clock, MemoryTransport())
-        assert out._plain_joints is plain
         for pos, vel, age in ((-0.0, 0.0, 0.0), (-0.0, -0.0, 0.003), (0.123456, -0.5, 0.004), (-3.5, 1e-9, 0.02)):
             out._pos_turns, out._vel_turns = [pos, -pos], [vel, -vel]
             out._feedback_t_s = clock.now_s() - age

@@ -389,10 +389,6 @@ class OdriveOutput:
         # each joint's encoder direction and zero (turns), read every control cycle
         self._joint_zero = (params.pitch.direction, params.pitch.zero_offset_turns, params.yaw.direction,
                             params.yaw.zero_offset_turns)
-        # both joints counting up from a +0.0 zero: `joint_angles_rad` leaves out the product by +1 and the
-        # subtraction of +0.0 (x · 1 and x − 0.0 are x, bit for bit; not so x − (−0.0) for x = −0.0)
-        self._plain_joints = all(ax.direction == 1 and math.copysign(1.0, ax.zero_offset_turns) > 0.0
-                                 and ax.zero_offset_turns == 0.0 for ax in (params.pitch, params.yaw))
         self._rx = bytearray()
         self.phase = Phase.STARTING
         self.reason = "starting"
@@ -473,8 +469,6 @@ class OdriveOutput:
         age = self.clock.now_s() - self._feedback_t_s
         age = 0.0 if age < 0.0 else (_MAX_EXTRAPOLATION_S if age > _MAX_EXTRAPOLATION_S else age)
         vp, vy = self._vel_turns
-        if self._plain_joints:
-            return ((pp + vp * age) * TWO_PI, (py + vy * age) * TWO_PI)
         dp, zp, dy, zy = self._joint_zero
         return (dp * (pp + vp * age - zp) * TWO_PI, dy * (py + vy * age - zy) * TWO_PI)
 
