@@ -7,6 +7,7 @@ arithmetic.
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -126,6 +127,9 @@ _PI = math.pi  # (module constants: wrap_pi runs several times per control cycle
 _TWO_PI = 2.0 * math.pi
 
 
-def wrap_pi(a: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
+_Angle = TypeVar("_Angle")  # a float, or a numpy array of them (element-wise)
+
+
+def wrap_pi(a: _Angle) -> _Angle:
+    """Angle wrapped to [-pi, pi) (a float, or element-wise a numpy array: the same operations)."""
     return (a + _PI) % _TWO_PI - _PI

@@ -33,7 +33,10 @@ import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Any
+
+import numpy as np
 
 from mavgimbal import config as config_mod
 from mavgimbal.app import build_app
@@ -128,7 +131,7 @@ class SimOptions:
 
 
 class _RmsMax:
-    """Running RMS and maximum of |x| (the line-of-sight errors: two updates every control cycle)."""
+    """RMS and maximum of |x| over the blocks added so far."""
 
     __slots__ = ("n", "sum_sq", "max_abs")
 
@@ -137,43 +140,101 @@ class _RmsMax:
         self.sum_sq = 0.0
         self.max_abs = 0.0
 
-    def add(self, x: float) -> None:
-        self.n += 1
-        self.sum_sq += x * x
-        ax = abs(x)
-        if ax > self.max_abs:
-            self.max_abs = ax
+    def add(self, x: np.ndarray) -> None:
+        if not len(x):
+            return
+        self.n += len(x)
+        # summed in order, on from the running sum (``accumulate`` adds one term at a time): the figure
+        # does not depend on how the run was cut into blocks
+        self.sum_sq = float(np.add.accumulate(np.concatenate(((self.sum_sq,), x * x)))[-1])
+        m = float(np.fmax.reduce(np.abs(x)))  # (fmax: a NaN sample does not hide the largest finite one)
+        if m > self.max_abs:
+            self.max_abs = m
 
     def rms(self) -> float:
         return math.sqrt(self.sum_sq / self.n) if self.n else 0.0
 
 
-class _Stats(_RmsMax):
-    """Running RMS and maximum of |x|, and the standard deviation about the running mean (Welford)."""
+class _Spread:
+    """Standard deviation about the mean over the blocks added so far (each block's mean and squared
+    deviations, combined with the running ones by Chan, Golub and LeVeque's pairwise update)."""
 
-    __slots__ = ("mean", "m2")
+    __slots__ = ("n", "mean", "m2")
 
     def __init__(self) -> None:
-        super().__init__()
+        self.n = 0
         self.mean = 0.0
         self.m2 = 0.0
 
-    def add(self, x: float) -> None:
-        if x == 0.0 and self.mean == 0.0:
-            self.n += 1  # a carrier axis at rest: exactly what the full update would leave
+    def add(self, x: np.ndarray) -> None:
+        k = len(x)
+        if not k:
             return
-        self.n += 1  # (_RmsMax.add, inlined: five of these run every sample)
-        self.sum_sq += x * x
-        ax = abs(x)
-        if ax > self.max_abs:
-            self.max_abs = ax
-        delta = x - self.mean
-        self.mean += delta / self.n
-        self.m2 += delta * (x - self.mean)
+        mean_k = float(np.mean(x))
+        m2_k = float(np.dot(x - mean_k, x - mean_k))
+        n = self.n + k
+        delta = mean_k - self.mean
+        self.mean += delta * k / n
+        self.m2 += m2_k + delta * delta * self.n * k / n
+        self.n = n
 
     def std(self) -> float:
         """RMS about the mean: motion, without a constant offset such as a static tilt."""
         return math.sqrt(self.m2 / self.n) if self.n else 0.0
+
+
+# a recorded sample: the camera's line of sight (NED unit vector) and the carrier's roll, pitch, yaw
+Sample = tuple[float, float, float, float, float, float]
+
+
+class LosStatistics:
+    """The line-of-sight error and the carrier's motion over a run's scored samples.
+
+    The simulation appends each scored sample to `samples`; every `BLOCK` samples, and before the
+    figures are read, `reduce` turns them into errors and folds them into the running figures with
+    whole-array arithmetic: per sample that costs one append in the control loop's step instead of a
+    dozen scalar operations and calls. One instance per target and carrier mean: the simulation starts a
+    new one when either changes (`Simulation._restart_statistics`).
+    """
+
+    BLOCK = 4096
+
+    def __init__(self, target_pitch_rad: float, target_yaw_rad: float, yaw_earth: bool,
+                 carrier_mean_rad: tuple[float, float, float]) -> None:
+        self.target_pitch_rad = target_pitch_rad
+        self.target_yaw_rad = target_yaw_rad
+        self.yaw_earth = yaw_earth
+        self.carrier_mean_rad = carrier_mean_rad
+        self.samples: list[Sample] = []
+        self.pitch = _RmsMax()  # LOS error, pitch (rad)
+        self.heading = _RmsMax()  # LOS error, heading (rad; vehicle or earth frame, as the target)
+        self.carrier = {"roll": _Spread(), "pitch": _Spread(), "yaw": _Spread()}
+
+    def camera_and_errors(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Camera pitch and yaw (earth frame) and the LOS errors (pitch; heading, wrapped) of recorded
+        samples (rows of `Sample`), rad."""
+        cam_pitch = np.arcsin(np.clip(-samples[:, 2], -1.0, 1.0))
+        cam_yaw = np.arctan2(samples[:, 1], samples[:, 0])
+        err_yaw = cam_yaw - self.target_yaw_rad - (0.0 if self.yaw_earth else samples[:, 5])
+        return cam_pitch, cam_yaw, cam_pitch - self.target_pitch_rad, wrap_pi(err_yaw)
+
+    def reduce(self) -> None:
+        """Fold the recorded samples into the figures."""
+        if not self.samples:
+            return
+        n = len(self.samples)
+        a = np.fromiter(chain.from_iterable(self.samples), float, 6 * n).reshape(n, 6)
+        self.samples.clear()
+        _, _, err_pitch, err_heading = self.camera_and_errors(a)
+        self.pitch.add(err_pitch)
+        self.heading.add(err_heading)
+        m_roll, m_pitch, m_yaw = self.carrier_mean_rad
+        self.carrier["roll"].add(a[:, 3] - m_roll)
+        self.carrier["pitch"].add(a[:, 4] - m_pitch)
+        self.carrier["yaw"].add(wrap_pi(a[:, 5] - m_yaw))
+
+
+_LOS_BLOCK = LosStatistics.BLOCK
 
 
 class PeriodHistogram:
@@ -315,23 +376,19 @@ class Simulation:
         self._closers[:0] = [self.app.motors.close, self.app.close]
         self.stabilizer = self.app.stabilizer
 
-        self.los_pitch = _RmsMax()
-        self.los_heading = _RmsMax()
-        self._carrier_roll, self._carrier_pitch, self._carrier_yaw = _Stats(), _Stats(), _Stats()
-        self.carrier_stats = {"roll": self._carrier_roll, "pitch": self._carrier_pitch, "yaw": self._carrier_yaw}
         # sway profiles are sines about the start attitude, so that is the mean the RMS is taken about
         self._carrier_mean = (0.0, 0.0, truth0.yaw_rad)
         self._settle_s = options.settle_s
         self._target_pitch_rad = math.radians(self.target_pitch_deg)
         self._target_yaw_rad = math.radians(self.target_yaw_deg)
+        self.los = self._new_statistics()
         # called after each real-time cycle with the clock's time (the service watchdog, soak probes)
         self.on_cycle: Callable[[float], None] | None = None
         self.periods = PeriodHistogram()  # real time: the control loop's period, bounded memory
         self._stop_reason: str | None = None
         # lockstep: the carrier starts moving when the loop starts, after the IMU's start-up time
         self._motion_t0_s = clock.now_s() if isinstance(clock, SimClock) else 0.0
-        self.last_camera_rad = (0.0, 0.0)
-        self.last_error_rad = (0.0, 0.0)
+        self._last: Sample | None = None  # the last step's sample (`last_camera_rad`, `last_error_rad`)
         self._carrier_snaps = 0
         self._follows_autopilot = isinstance(self.motion, AutopilotMotion)
         self._followed_setpoint: GimbalSetpoint | None = None
@@ -342,11 +399,12 @@ class Simulation:
         app = getattr(self, "app", None)
         return app.carrier_state() if app is not None else None
 
+    def _new_statistics(self) -> LosStatistics:
+        return LosStatistics(self._target_pitch_rad, self._target_yaw_rad, self.target_yaw_earth, self._carrier_mean)
+
     def _restart_statistics(self, now_s: float) -> None:
         self._settle_s = now_s + (self.options.settle_s or 0.0)
-        self.los_pitch, self.los_heading = _RmsMax(), _RmsMax()
-        self._carrier_roll, self._carrier_pitch, self._carrier_yaw = _Stats(), _Stats(), _Stats()
-        self.carrier_stats = {"roll": self._carrier_roll, "pitch": self._carrier_pitch, "yaw": self._carrier_yaw}
+        self.los = self._new_statistics()
 
     def _follow_protocol_target(self, now_s: float) -> None:
         """Without the simulation's own ground station (no --pitch/--yaw), the camera's target is what the
@@ -402,20 +460,28 @@ class Simulation:
             # the in-memory line it answered the app's writes as they came)
             self.motor_twin.service()
         x_n, x_e, x_d = plant_truth.camera_x_ned
-        sp = -x_d
-        cam_pitch = math.asin(1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp))
-        cam_yaw = math.atan2(x_e, x_n)
-        err_pitch = cam_pitch - self._target_pitch_rad
-        err_yaw = wrap_pi(cam_yaw - self._target_yaw_rad - (0.0 if self.target_yaw_earth else truth.yaw_rad))
-        self.last_camera_rad = (cam_pitch, cam_yaw)
-        self.last_error_rad = (err_pitch, err_yaw)
+        self._last = sample = (x_n, x_e, x_d, truth.roll_rad, truth.pitch_rad, truth.yaw_rad)
         if t_motion >= self._settle_s:
-            self.los_pitch.add(err_pitch)
-            self.los_heading.add(err_yaw)
-            mean = self._carrier_mean
-            self._carrier_roll.add(truth.roll_rad - mean[0])
-            self._carrier_pitch.add(truth.pitch_rad - mean[1])
-            self._carrier_yaw.add(wrap_pi(truth.yaw_rad - mean[2]))
+            samples = self.los.samples
+            samples.append(sample)
+            if len(samples) >= _LOS_BLOCK:
+                self.los.reduce()
+
+    def _last_camera_and_error(self) -> tuple[float, float, float, float]:
+        if self._last is None:
+            return (0.0, 0.0, 0.0, 0.0)
+        cam_pitch, cam_yaw, err_pitch, err_yaw = self.los.camera_and_errors(np.array((self._last,)))
+        return (float(cam_pitch[0]), float(cam_yaw[0]), float(err_pitch[0]), float(err_yaw[0]))
+
+    @property
+    def last_camera_rad(self) -> tuple[float, float]:
+        """The camera's pitch and earth yaw after the last step (rad)."""
+        return self._last_camera_and_error()[:2]
+
+    @property
+    def last_error_rad(self) -> tuple[float, float]:
+        """The LOS error (pitch, heading) after the last step (rad), against the target then."""
+        return self._last_camera_and_error()[2:]
 
     @property
     def last_camera_deg(self) -> tuple[float, float]:
@@ -507,6 +573,8 @@ class Simulation:
     def summary(self, sim_s: float, wall_s: float) -> dict[str, Any]:
         deg = math.degrees
         joints = self.app.motors.joint_angles_rad() or (math.nan, math.nan)
+        los = self.los
+        los.reduce()
         out: dict[str, Any] = {
             "scenario": self.motion.name if self.options.sways or self.options.autopilot else self.options.scenario,
             "seed": self.options.seed,
@@ -523,11 +591,11 @@ class Simulation:
                         "source": "options" if self.ground_station is not None else "protocol"},
             "metrics_from_s": round(self._settle_s, 3),
             "los_error_deg": {
-                "pitch": {"rms": deg(self.los_pitch.rms()), "max": deg(self.los_pitch.max_abs)},
-                "heading": {"rms": deg(self.los_heading.rms()), "max": deg(self.los_heading.max_abs)},
+                "pitch": {"rms": deg(los.pitch.rms()), "max": deg(los.pitch.max_abs)},
+                "heading": {"rms": deg(los.heading.rms()), "max": deg(los.heading.max_abs)},
             },
             # about the carrier's mean attitude: a static tilt is not motion the gimbal isolates
-            "carrier_motion_rms_deg": {axis: deg(s.std()) for axis, s in self.carrier_stats.items()},
+            "carrier_motion_rms_deg": {axis: deg(s.std()) for axis, s in los.carrier.items()},
             "final": {"camera_pitch_deg": self.last_camera_deg[0], "camera_yaw_deg": self.last_camera_deg[1],
                       "joint_pitch_deg": deg(joints[0]), "joint_yaw_deg": deg(joints[1]),
                       "los_error_pitch_deg": self.last_error_deg[0], "los_error_heading_deg": self.last_error_deg[1]},
