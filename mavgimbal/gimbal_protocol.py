@@ -268,8 +268,9 @@ class GimbalProtocol:
         # control
         self.primary: tuple[int, int] = (0, 0)
         self.secondary: tuple[int, int] = (0, 0)
-        # setpoint
-        self._sp = GimbalSetpoint(mode=SetpointMode.NEUTRAL, pitch_rad=0.0, yaw_rad=0.0)
+        # the setpoint: a frozen value, replaced on each change (a plain attribute: the app reads it every
+        # cycle)
+        self.setpoint = GimbalSetpoint(mode=SetpointMode.NEUTRAL, pitch_rad=0.0, yaw_rad=0.0)
         self._manual_sp: GimbalSetpoint | None = None  # what ROI_NONE returns to
         self._roi: tuple[float, float, float, bool] | None = None  # lat, lon, alt, alt relative to home
         self._next_roi_update = 0.0
@@ -389,10 +390,6 @@ class GimbalProtocol:
         return self._link_interval[None][msg_id]
 
     # ------------------------------------------------------------ public state
-
-    @property
-    def setpoint(self) -> GimbalSetpoint:
-        return self._sp
 
     @property
     def system_status(self) -> int:
@@ -673,7 +670,7 @@ class GimbalProtocol:
         return R_ACCEPTED
 
     def _set(self, sp: GimbalSetpoint, roi: bool = False) -> None:
-        self._sp = sp
+        self.setpoint = sp
         self.counters["setpoints"] += 1
         if not roi:
             self._roi = None
@@ -705,7 +702,7 @@ class GimbalProtocol:
         if pos is None or not self._heading_known or (relative and not math.isfinite(pos.relative_alt_m)):
             return R_TEMP_REJECTED, []
         if self._roi is None:
-            self._manual_sp = self._sp
+            self._manual_sp = self.setpoint
         manual = self._manual_sp
         self._roi = (lat, lon, alt, relative)
         self._update_roi(now)
@@ -744,7 +741,7 @@ class GimbalProtocol:
         if ang is None:
             return
         pitch, yaw = ang
-        self._sp = GimbalSetpoint(mode=SetpointMode.ANGLE, pitch_rad=pitch, yaw_rad=yaw,
+        self.setpoint = GimbalSetpoint(mode=SetpointMode.ANGLE, pitch_rad=pitch, yaw_rad=yaw,
                                   yaw_frame=YawFrame.EARTH, t_s=now)
         self._next_roi_update = now + 0.05
 
@@ -824,7 +821,7 @@ class GimbalProtocol:
         flags = msg.flags
         if flags & GMF_RETRACT:
             mode = SetpointMode.RETRACT if self.has_retract else SetpointMode.NEUTRAL
-            if self._sp.mode is not mode:
+            if self.setpoint.mode is not mode:
                 self._set(GimbalSetpoint(mode=mode, pitch_rad=0.0, yaw_rad=0.0, t_s=now))
             return []
         q = msg.q
@@ -845,7 +842,7 @@ class GimbalProtocol:
                 not flags & GMF_NEUTRAL:
             self.counters["device_setpoints_ignored"] += 1
             return []
-        if flags & GMF_NEUTRAL and self._sp.mode is SetpointMode.NEUTRAL:
+        if flags & GMF_NEUTRAL and self.setpoint.mode is SetpointMode.NEUTRAL:
             return []
         if self._apply_request(req, now) != R_ACCEPTED:
             self.counters["device_setpoints_ignored"] += 1
@@ -864,7 +861,7 @@ class GimbalProtocol:
                 self._heading_known = state.vehicle_heading_rad is not None
         if self._roi is not None and now_s >= self._next_roi_update:
             self._update_roi(now_s)
-        if now_s < self._quiet_until_s and state is not None and self._sp is self._streamed_sp:
+        if now_s < self._quiet_until_s and state is not None and self.setpoint is self._streamed_sp:
             return out
         quiet = math.inf
         if self.is_manager:
@@ -877,7 +874,7 @@ class GimbalProtocol:
         else:
             quiet = -math.inf  # the attitude stream starts with the first state
         self._quiet_until_s = quiet
-        self._streamed_sp = self._sp
+        self._streamed_sp = self.setpoint
         return out
 
     def _stream(self, out: list[Outgoing], mid: int, now_s: float, force: bool,
@@ -912,7 +909,7 @@ class GimbalProtocol:
         return nxt if nxt > now else now + period
 
     def _manager_flags(self) -> int:
-        sp = self._sp
+        sp = self.setpoint
         if sp.mode is SetpointMode.RETRACT:
             return GMF_RETRACT
         f = GMF_ROLL_LOCK | GMF_PITCH_LOCK
