@@ -735,8 +735,8 @@ class SimulatedAdis16350:
         x = list(fill) if fill is not None else [0.0] * 6
         self._fir1 = [[v] * n for v in x]  # [channel][tap]
         self._fir2 = [[v] * n for v in x]
-        self._sum1 = [v * n for v in x]
-        self._sum2 = [v * n for v in x]
+        self._sum1 = tuple(v * n for v in x)
+        self._sum2 = tuple(v * n for v in x)
         sx = list(self._x_slow) if fill is not None else [0.0] * 5
         self._sfir1 = [list(sx) for _ in range(n)]
         self._sfir2 = [list(sx) for _ in range(n)]
@@ -874,57 +874,48 @@ class SimulatedAdis16350:
             i = self._fir_i
             inv = self._inv_taps
             (r0, r1, r2, r3, r4, r5), (q0, q1, q2, q3, q4, q5) = self._fir1, self._fir2
-            t1, t2 = self._sum1, self._sum2
+            a0, a1, a2, a3, a4, a5 = self._sum1  # the running sums, as locals for the six channels
+            b0, b1, b2, b3, b4, b5 = self._sum2
             # per channel: s1 += x - oldest; y1 = s1/N; s2 += y1 - oldest; y = s2/N (unrolled: the
             # loop's bookkeeping cost as much as the arithmetic)
-            s = t1[0] + x0 - r0[i]
+            a0 = a0 + x0 - r0[i]
             r0[i] = x0
-            t1[0] = s
-            y = s * inv
-            s = t2[0] + y - q0[i]
+            y = a0 * inv
+            b0 = b0 + y - q0[i]
             q0[i] = y
-            t2[0] = s
-            y0 = s * inv
-            s = t1[1] + x1 - r1[i]
+            y0 = b0 * inv
+            a1 = a1 + x1 - r1[i]
             r1[i] = x1
-            t1[1] = s
-            y = s * inv
-            s = t2[1] + y - q1[i]
+            y = a1 * inv
+            b1 = b1 + y - q1[i]
             q1[i] = y
-            t2[1] = s
-            y1_ = s * inv
-            s = t1[2] + x2 - r2[i]
+            y1_ = b1 * inv
+            a2 = a2 + x2 - r2[i]
             r2[i] = x2
-            t1[2] = s
-            y = s * inv
-            s = t2[2] + y - q2[i]
+            y = a2 * inv
+            b2 = b2 + y - q2[i]
             q2[i] = y
-            t2[2] = s
-            y2 = s * inv
-            s = t1[3] + x3 - r3[i]
+            y2 = b2 * inv
+            a3 = a3 + x3 - r3[i]
             r3[i] = x3
-            t1[3] = s
-            y = s * inv
-            s = t2[3] + y - q3[i]
+            y = a3 * inv
+            b3 = b3 + y - q3[i]
             q3[i] = y
-            t2[3] = s
-            y3 = s * inv
-            s = t1[4] + x4 - r4[i]
+            y3 = b3 * inv
+            a4 = a4 + x4 - r4[i]
             r4[i] = x4
-            t1[4] = s
-            y = s * inv
-            s = t2[4] + y - q4[i]
+            y = a4 * inv
+            b4 = b4 + y - q4[i]
             q4[i] = y
-            t2[4] = s
-            y4 = s * inv
-            s = t1[5] + x5 - r5[i]
+            y4 = b4 * inv
+            a5 = a5 + x5 - r5[i]
             r5[i] = x5
-            t1[5] = s
-            y = s * inv
-            s = t2[5] + y - q5[i]
+            y = a5 * inv
+            b5 = b5 + y - q5[i]
             q5[i] = y
-            t2[5] = s
-            y5 = s * inv
+            y5 = b5 * inv
+            self._sum1 = (a0, a1, a2, a3, a4, a5)
+            self._sum2 = (b0, b1, b2, b3, b4, b5)
             if self._slow_settle:
                 # temperatures, supply, AUX: filtered too, but only while their input has changed in
                 # the last 2N samples; after that the filter's output equals its (constant) input.
@@ -944,8 +935,8 @@ class SimulatedAdis16350:
             self._fir_count += 1
             if self._fir_count >= 8192:  # running sums drift by rounding: recompute now and then
                 self._fir_count = 0
-                self._sum1 = [sum(ring) for ring in self._fir1]
-                self._sum2 = [sum(ring) for ring in self._fir2]
+                self._sum1 = tuple(sum(ring) for ring in self._fir1)
+                self._sum2 = tuple(sum(ring) for ring in self._fir2)
                 self._ssum1 = [sum(col) for col in zip(*self._sfir1, strict=True)]
                 self._ssum2 = [sum(col) for col in zip(*self._sfir2, strict=True)]
         else:

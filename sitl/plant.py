@@ -98,6 +98,9 @@ class GimbalPlant:
         self.command = MotorCommand(MotorState.OFF)
         self.at_pitch_stop = False
         self.at_yaw_stop = False
+        # the heading joint's angle (the float object) and its cosine and sine, as `truth` last used them:
+        # the next step starts from that angle, mostly
+        self._yaw_trig: tuple[float, float, float] = (math.nan, math.nan, math.nan)
         # None: the ideal driver below follows `command`; else (pitch, yaw) drivers (a simulated ODrive)
         self.drivers: tuple[JointDriver, JointDriver] | None = None
 
@@ -134,7 +137,9 @@ class GimbalPlant:
         p = self.p
         wx, wy, wz = carrier.rate_body_rad_s
         ax, ay, az = carrier.rate_dot_body_rad_s2
-        ch, sh = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        yaw, ch, sh = self._yaw_trig
+        if yaw is not self.yaw_rad:  # (identity: the same float, untouched since `truth`)
+            ch, sh = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
         # carrier rate along the pitch axis (heading frame y) and its derivative
         c_pitch_dot = -ax * sh + ay * ch - self.yaw_rate_rad_s * (wx * ch + wy * sh)
         cmd = self.command
@@ -190,7 +195,9 @@ class GimbalPlant:
         e00, e01, e02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
         e10, e11, e12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
         e20, e21, e22 = -sp, cp * sr, cp * cr
-        ch, sh = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        yaw = self.yaw_rad
+        ch, sh = math.cos(yaw), math.sin(yaw)
+        self._yaw_trig = (yaw, ch, sh)
         cq, sq = math.cos(self.pitch_rad), math.sin(self.pitch_rad)
         b00, b01, b02 = ch * cq, -sh, ch * sq
         b10, b11, b12 = sh * cq, ch, sh * sq
