@@ -57,6 +57,7 @@ _CR, _BANG = ord("\r"), ord("!")
 # not formatted, for the lines of every batch. A request's ``*NN`` equal to the text is a good checksum;
 # one that is not (a wrong sum, or a right one written with a leading zero) goes to the general parser.
 _DECIMAL = tuple(b"%d" % n for n in range(256))
+_VELOCITY_LINES_KEPT = 16384  # distinct velocity command lines remembered (`_velocity_line`): ~1 MB
 _REPLY_END = tuple(b"*%d\r\n" % n for n in range(256))
 FIRMWARE = (0, 5, 6)
 
@@ -255,6 +256,7 @@ class SimulatedOdrive:
         # (``f 0*NN``, ``u 1``, ``r axis0.error*NN``): the line's handler, which executes it against the
         # board's state as it is then (for ``f <axis>*NN``, the axis whose feedback `_parse` formats)
         self._cache: dict[bytes, Callable[[], None] | TwinAxis] = {}
+        self._velocities: dict[bytes, tuple[int, float]] = {}  # see `_velocity_line`
         self._out: list[bytes] = []  # replies of this service call, written at once
         # ``v <axis> `` as it starts a velocity line, and the XOR of those four bytes (see `_parse`)
         self._v_prefix = {b"v %d " % n: n for n in range(len(self.axes))}
@@ -382,6 +384,7 @@ class SimulatedOdrive:
         # the short ways (a line seen before, a checksummed velocity command), anything else the general
         # parser
         cached = self._cache.get
+        velocities = self._velocities.get
         v_prefix = self._v_prefix.get
         now_s = self._now_s
         general = 0
@@ -397,26 +400,37 @@ class SimulatedOdrive:
                 else:
                     action()
                 continue
-            n = v_prefix(line[:4])
-            if n is not None:
-                # ``v <axis> <vel>*NN``, checksum good: anything else (a torque feed-forward, no checksum,
-                # odd spacing, a comment) goes the general way, which gives the same result or the error
-                head, star, ck_text = line.partition(b"*")  # (the first '*': "v N " holds none)
-                value_text = head[4:]
-                if ck_text == _DECIMAL[self._v_prefix_ck[n] ^ reduce(xor, value_text, 0)]:  # (no '*': b"")
-                    try:
-                        value = float(value_text)  # fails on a second number or a ';' comment
-                    except ValueError:
-                        pass
-                    else:
-                        axis = self.axes[n]
-                        axis.control_mode = 2
-                        axis.input_vel = value
-                        axis.last_feed_s = now_s
-                        continue
+            velocity = velocities(line)  # a velocity command seen before: its axis and value
+            if velocity is None and v_prefix(line[:4]) is not None:
+                velocity = self._velocity_line(line)
+            if velocity is not None:
+                axis = self.axes[velocity[0]]
+                axis.control_mode = 2
+                axis.input_vel = velocity[1]
+                axis.last_feed_s = now_s
+                continue
             general += 1
             self._process_line(line)  # (which counts its line)
         self.counters["lines"] += len(pieces) - general
+
+    def _velocity_line(self, line: bytes) -> tuple[int, float] | None:
+        """(axis, value) of ``v <axis> <vel>*NN`` with its checksum good, kept for the next time the same
+        line comes (a gimbal mostly holds: the values it commands repeat, 80 % of them in a sway); None
+        for anything else (a torque feed-forward, no checksum, odd spacing, a comment), which goes the
+        general way, with the same result or the error."""
+        n = self._v_prefix[line[:4]]
+        head, star, ck_text = line.partition(b"*")  # (the first '*': "v N " holds none)
+        value_text = head[4:]
+        if ck_text != _DECIMAL[self._v_prefix_ck[n] ^ reduce(xor, value_text, 0)]:  # (no '*': b"")
+            return None
+        try:
+            value = float(value_text)  # fails on a second number or a ';' comment
+        except ValueError:
+            return None
+        if len(self._velocities) >= _VELOCITY_LINES_KEPT:
+            self._velocities.clear()
+        self._velocities[line] = velocity = (n, value)
+        return velocity
 
     def _parse_general(self, pieces: list[bytes]) -> None:
         """Line by line, with a partial line pending, a dropped over-long one, or garbling."""

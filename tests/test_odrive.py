@@ -466,3 +466,28 @@ def test_the_joint_angles_are_the_encoder_formula_bit_for_bit():
             expected = [ax.direction * (p + v * a - ax.zero_offset_turns) * 2.0 * math.pi
                         for ax, p, v in ((params.pitch, pos, vel), (params.yaw, -pos, -vel))]
             assert [x.hex() for x in out.joint_angles_rad()] == [x.hex() for x in expected]
+
+
+def test_remembered_velocity_lines_are_the_lines_and_their_memory_is_bounded(monkeypatch):
+    # the backend keeps the checksummed line of each velocity value it formats, the board the value of
+    # each velocity line it verified: the same bytes and the same effect as from scratch, in bounded memory
+    from mavgimbal.motors import odrive as backend
+    from sitl import odrive as twin
+    monkeypatch.setattr(backend, "_V_LINES_KEPT", 8)
+    monkeypatch.setattr(twin, "_VELOCITY_LINES_KEPT", 8)
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    assert rig.out.phase is Phase.RUNNING
+    rng = random.Random(3)
+    values = [k * 0.013 for k in range(-6, 7)]  # turns/s: some repeat, more than 8 distinct
+    for _ in range(300):
+        wp, wy = rng.choice(values) * 2.0 * math.pi, rng.choice(values) * 2.0 * math.pi  # joint rates, rad/s
+        rig.run(MotorCommand(MotorState.DRIVE, wp, wy), 2 * DT)
+        assert [a.input_vel for a in rig.board.axes] == [float(f"{w / (2.0 * math.pi):.5f}") for w in (wp, wy)]
+        assert all(len(kept) <= 8 for kept in rig.out._v_lines) and len(rig.board._velocities) <= 8
+    for axis, kept in enumerate(rig.out._v_lines):
+        for value, line in kept.items():
+            assert line == encode_line(f"v {axis} {value.decode()}", True)
+    for line, (axis, value) in rig.board._velocities.items():
+        assert line + b"\n" == encode_line(f"v {axis} {value:.5f}", True)
+    assert rig.board.counters["bad_checksum"] == 0 and rig.out.counters["bad_checksum"] == 0

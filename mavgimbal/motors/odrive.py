@@ -203,6 +203,7 @@ _SPACE, _LF = ord(" "), ord("\n")
 _NO_ERROR_REPLY = b"0*48"  # ``0`` (an axis error of none) with its checksum, ord("0")
 # a checksum (0..255) as the decimal text after ``*``: a reply's ``*NN`` equal to it is a good one; one
 # that is not (a wrong sum, or a right one with a leading zero) is left to the line-by-line check
+_V_LINES_KEPT = 16384  # velocity lines remembered per joint (`_v_line`): ~1 MB each
 _DECIMAL = tuple(b"%d" % n for n in range(256))
 
 ERROR_REPLIES = ("invalid command format", "invalid motor", "invalid property", "not implemented",
@@ -384,6 +385,7 @@ class OdriveOutput:
         self._v_prefix = tuple(b"v %d " % ax.axis for ax in (params.pitch, params.yaw))
         self._directions = (params.pitch.direction, params.yaw.direction)
         self._v_prefix_ck = tuple(checksum(x) for x in self._v_prefix)
+        self._v_lines: tuple[dict[bytes, bytes], dict[bytes, bytes]] = ({}, {})  # see `_v_line`
         self._period_s = 1.0 / params.command_rate_hz
         self._reply_timeout_s = params.reply_timeout_s
         # each joint's encoder direction and zero (turns), read every control cycle
@@ -702,6 +704,16 @@ class OdriveOutput:
             if math.isfinite(pos) and math.isfinite(vel):
                 self._pos_turns[i], self._vel_turns[i] = pos, vel
 
+    def _v_line(self, k: int, value: bytes) -> bytes:
+        """The checksummed velocity line of joint `k` (0 pitch, 1 yaw) for the formatted `value`, kept: a
+        gimbal mostly holds, and the values it commands then repeat (80 % of them in a sway), while the
+        checksum's loop over the bytes costs several times a lookup."""
+        kept = self._v_lines[k]
+        if len(kept) >= _V_LINES_KEPT:
+            kept.clear()
+        kept[value] = line = b"%s%s*%d\n" % (self._v_prefix[k], value, self._v_prefix_ck[k] ^ reduce(xor, value, 0))
+        return line
+
     def _send_batch(self, cmd: MotorCommand, now: float) -> None:
         state = cmd.state
         if state is _OFF:
@@ -721,12 +733,11 @@ class OdriveOutput:
             dp, dy = self._directions
             vp = b"%.5f" % (dp * wp / TWO_PI)  # = f"{x:.5f}", without a str to encode
             vy = b"%.5f" % (dy * wy / TWO_PI)
-            pp, py = self._v_prefix
             if self._ck:
-                cp, cy = self._v_prefix_ck
-                # (the checksum, inlined: called twice a batch, the function call would cost as much)
-                lines = b"%s%s*%d\n%s%s*%d\n" % (pp, vp, cp ^ reduce(xor, vp, 0), py, vy, cy ^ reduce(xor, vy, 0))
+                lp, ly = self._v_lines
+                lines = (lp.get(vp) or self._v_line(0, vp)) + (ly.get(vy) or self._v_line(1, vy))
             else:
+                pp, py = self._v_prefix
                 lines = b"%s%s\n%s%s\n" % (pp, vp, py, vy)
             if not self._closed_loop:  # back from OFF: into closed loop again (the setpoint is set first)
                 lines += b"".join(encode_line(f"w axis{x}.requested_state {AXIS_STATE_CLOSED_LOOP_CONTROL}", self._ck)
