@@ -7,7 +7,10 @@ arithmetic.
 from __future__ import annotations
 
 import math
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
+
+if TYPE_CHECKING:
+    import numpy as np
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -127,7 +130,7 @@ _PI = math.pi  # (module constants: wrap_pi runs several times per control cycle
 _TWO_PI = 2.0 * math.pi
 
 
-_Angle = TypeVar("_Angle")  # a float, or a numpy array of them (element-wise)
+_Angle = TypeVar("_Angle", float, "np.ndarray")  # a float, or element-wise an array of them
 
 
 def wrap_pi(a: _Angle) -> _Angle:

@@ -171,7 +171,8 @@ class _Spread:
         if not k:
             return
         mean_k = float(np.mean(x))
-        m2_k = float(np.dot(x - mean_k, x - mean_k))
+        d = x - mean_k
+        m2_k = float(np.dot(d, d))
         n = self.n + k
         delta = mean_k - self.mean
         self.mean += delta * k / n
