@@ -742,7 +742,7 @@ class GimbalProtocol:
             return
         pitch, yaw = ang
         self.setpoint = GimbalSetpoint(mode=SetpointMode.ANGLE, pitch_rad=pitch, yaw_rad=yaw,
-                                  yaw_frame=YawFrame.EARTH, t_s=now)
+                                       yaw_frame=YawFrame.EARTH, t_s=now)
         self._next_roi_update = now + 0.05
 
     # ------------------------------------------------------------ streamed setpoints (A, C)

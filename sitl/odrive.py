@@ -415,7 +415,7 @@ class SimulatedOdrive:
 
     def _velocity_line(self, line: bytes) -> tuple[int, float] | None:
         """(axis, value) of ``v <axis> <vel>*NN`` with its checksum good, kept for the next time the same
-        line comes (a gimbal mostly holds: the values it commands repeat, 80 % of them in a sway); None
+        line comes (the host's values, at 10 µturn/s, repeat: 80 % of them in a 60 s sway); None
         for anything else (a torque feed-forward, no checksum, odd spacing, a comment), which goes the
         general way, with the same result or the error."""
         n = self._v_prefix[line[:4]]

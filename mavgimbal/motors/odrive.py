@@ -705,9 +705,9 @@ class OdriveOutput:
                 self._pos_turns[i], self._vel_turns[i] = pos, vel
 
     def _v_line(self, k: int, value: bytes) -> bytes:
-        """The checksummed velocity line of joint `k` (0 pitch, 1 yaw) for the formatted `value`, kept: a
-        gimbal mostly holds, and the values it commands then repeat (80 % of them in a sway), while the
-        checksum's loop over the bytes costs several times a lookup."""
+        """The checksummed velocity line of joint `k` (0 pitch, 1 yaw) for the formatted `value`, kept: the
+        commanded values, at 10 µturn/s, repeat (80 % of them in a 60 s sway), and the checksum's loop
+        over the bytes costs several times a lookup."""
         kept = self._v_lines[k]
         if len(kept) >= _V_LINES_KEPT:
             kept.clear()
