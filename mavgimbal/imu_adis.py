@@ -391,7 +391,7 @@ _SAMPLE_SET = ("SUPPLY_OUT", "XGYRO_OUT", "YGYRO_OUT", "ZGYRO_OUT", "XACCL_OUT",
                "XTEMP_OUT", "SMPL_PRD")
 _MOTION_NAMES = _SAMPLE_SET[1:7]
 # the 14-bit two's complement value of bits 13:0 of any 16-bit word (ref §4.2), whatever ND and EA are
-_SIGNED14 = [(v ^ 0x2000) - 0x2000 for v in range(0x4000)] * 4
+_SIGNED14 = [sext(w, 14) for w in range(0x10000)]
 _new_tuple = tuple.__new__
 
 
@@ -781,7 +781,7 @@ class Adis16350:
                                 f"{_MOTION_NAMES[same.index(top)]} unchanged for {top} samples")
         if temp != self._temp_word:
             self._temp_word = temp
-            self._temp_c = TEMP_ZERO_C + (((temp & 0x0FFF) ^ 0x0800) - 0x0800) * TEMP_SCALE_C
+            self._temp_c = TEMP_ZERO_C + sext(temp, 12) * TEMP_SCALE_C
         g = self._gyro_lsb_rad_s
         kx, ky, kz = self._accel_lsb_axes
         # the NamedTuple's own __new__ is a Python call per sample; tuple.__new__ builds the same value

@@ -89,7 +89,6 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 _ANGLE, _RATE, _NEUTRAL, _RETRACT = SetpointMode.ANGLE, SetpointMode.RATE, SetpointMode.NEUTRAL, SetpointMode.RETRACT
 _VEHICLE, _EARTH = YawFrame.VEHICLE, YawFrame.EARTH
 _pack6 = struct.Struct("6d").pack  # six floats as their bits
-_PI, _TWO_PI = math.pi, 2.0 * math.pi  # `wrap_pi`'s, where `update` writes it out (every cycle)
 
 
 _D = defaults(CONFIG)  # the one set of defaults: the schema's
@@ -397,7 +396,7 @@ class SetpointShaper:
         ax = self.pitch_ref
         amax = p.pitch_max_accel_rad_s2
         if pitch_target is not None:
-            clamped = lo if pitch_target < lo else hi if pitch_target > hi else pitch_target
+            clamped = _clamp(pitch_target, lo, hi)
             self.at_pitch_limit = clamped != pitch_target
             ax.step_towards(clamped - ax.angle_rad, pitch_speed, amax, dt_s)
         else:
@@ -423,10 +422,9 @@ class SetpointShaper:
                 e = wrap_pi(yaw_target - ax.angle_rad)  # target and reference in the same frame
             else:
                 goal_vehicle = wrap_pi(yaw_target - offset) if earth else yaw_target
-                lo, hi = p.yaw_min_rad, p.yaw_max_rad
-                clamped = lo if goal_vehicle < lo else hi if goal_vehicle > hi else goal_vehicle
+                clamped = _clamp(goal_vehicle, p.yaw_min_rad, p.yaw_max_rad)
                 self.at_yaw_limit = clamped != goal_vehicle
-                e = clamped - ((ax.angle_rad - offset + _PI) % _TWO_PI - _PI)  # (wrap_pi)
+                e = clamped - wrap_pi(ax.angle_rad - offset)
             ax.step_towards(e, yaw_speed, amax, dt_s)
         else:
             if continuous:
@@ -459,7 +457,7 @@ class SetpointShaper:
             self.yaw_vehicle_rad = ax.angle_rad
             self.yaw_vehicle_rate_rad_s = ax.rate_rad_s
             if heading_rad is not None and self.stabilize:
-                self.yaw_earth_rad = (ax.angle_rad + heading_rad + _PI) % _TWO_PI - _PI  # (wrap_pi)
+                self.yaw_earth_rad = wrap_pi(ax.angle_rad + heading_rad)
                 self.yaw_earth_rate_rad_s = ax.rate_rad_s + hr
             else:
                 self.yaw_earth_rad = self.yaw_earth_rate_rad_s = None

@@ -762,15 +762,8 @@ class SimulatedAdis16350:
 
     def _catch_up(self) -> None:
         now = self._clock.now_s() + _EPS_S
-        # `_advance`'s common case written out here: nothing but output updates pending
-        while self._quiet:
-            t = self._wake_t
-            if t > now:
-                return
-            self._next_t = self._wake_t = t + self._period_s
-            if not self._faults.stall:
-                self._update()
-        self._advance(now)
+        if now >= self._wake_t:
+            self._advance(now)
 
     def _advance(self, now: float) -> None:
         while True:
@@ -949,7 +942,7 @@ class SimulatedAdis16350:
             ps[1] += y1_
             ps[2] += y2
             self._pa_n += 1
-        # to the nearest code, half away from zero (floor of a non-negative number is its int()),
+        # to the nearest code, half away from zero,
         # saturated to 14 bits; the word is the code's 14-bit two's complement (ref §4.2), looked up
         # (a negative code indexes from the end: -1 -> 0x3FFF) with and without ND
         floor = math.floor

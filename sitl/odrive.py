@@ -258,9 +258,8 @@ class SimulatedOdrive:
         self._cache: dict[bytes, Callable[[], None] | TwinAxis] = {}
         self._velocities: dict[bytes, tuple[int, float]] = {}  # see `_velocity_line`
         self._out: list[bytes] = []  # replies of this service call, written at once
-        # ``v <axis> `` as it starts a velocity line, and the XOR of those four bytes (see `_parse`)
+        # ``v <axis> `` as it starts a velocity line (see `_parse`)
         self._v_prefix = {b"v %d " % n: n for n in range(len(self.axes))}
-        self._v_prefix_ck = [_checksum(b"v %d " % n) for n in range(len(self.axes))]
         # no watchdog can run out before this (a lower bound: feeds only move it later)
         self._watchdog_due_s = -math.inf
         for a in self.axes:
@@ -420,11 +419,10 @@ class SimulatedOdrive:
         general way, with the same result or the error."""
         n = self._v_prefix[line[:4]]
         head, star, ck_text = line.partition(b"*")  # (the first '*': "v N " holds none)
-        value_text = head[4:]
-        if ck_text != _DECIMAL[self._v_prefix_ck[n] ^ reduce(xor, value_text, 0)]:  # (no '*': b"")
+        if ck_text != _DECIMAL[_checksum(head)]:  # (no '*': b"")
             return None
         try:
-            value = float(value_text)  # fails on a second number or a ';' comment
+            value = float(head[4:])  # fails on a second number or a ';' comment
         except ValueError:
             return None
         if len(self._velocities) >= _VELOCITY_LINES_KEPT:
@@ -643,18 +641,18 @@ class SimulatedOdrive:
                     reply = replies.get(value)
                     if reply is None:
                         body = b"%d" % value  # (= `_value_text` for an int)
-                        reply = body + _REPLY_END[reduce(xor, body, 0)]  # (`_checksum`)
+                        reply = body + _REPLY_END[_checksum(body)]
                         if len(replies) < 64:
                             replies[value] = reply
                     out.append(reply)
                     return
                 body = text(value)
-                out.append(body + _REPLY_END[reduce(xor, body, 0)])
+                out.append(body + _REPLY_END[_checksum(body)])
             return read_attribute
 
         def read() -> None:
             body = text(getter())
-            out.append(body + (b"*%d\r\n" % reduce(xor, body, 0) if use_ck else b"\r\n"))  # (`_checksum`)
+            out.append(body + (_REPLY_END[_checksum(body)] if use_ck else b"\r\n"))
         return read
 
     def _property(self, parts: list[str], use_ck: bool) -> Any:

@@ -98,9 +98,6 @@ class GimbalPlant:
         self.command = MotorCommand(MotorState.OFF)
         self.at_pitch_stop = False
         self.at_yaw_stop = False
-        # the heading joint's angle (the float object) and its cosine and sine, as `truth` last used them:
-        # the next step starts from that angle, mostly
-        self._yaw_trig: tuple[float, float, float] = (math.nan, math.nan, math.nan)
         # None: the ideal driver below follows `command`; else (pitch, yaw) drivers (a simulated ODrive)
         self.drivers: tuple[JointDriver, JointDriver] | None = None
 
@@ -137,19 +134,15 @@ class GimbalPlant:
         p = self.p
         wx, wy, wz = carrier.rate_body_rad_s
         ax, ay, az = carrier.rate_dot_body_rad_s2
-        yaw, ch, sh = self._yaw_trig
-        if yaw is not self.yaw_rad:  # (identity: the same float, untouched since `truth`)
-            ch, sh = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        ch, sh = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
         # carrier rate along the pitch axis (heading frame y) and its derivative
         c_pitch_dot = -ax * sh + ay * ch - self.yaw_rate_rad_s * (wx * ch + wy * sh)
         cmd = self.command
         drivers = self.drivers
         if drivers is not None:
-            # `_friction` of both joints, inlined (every step, with the ODrive twin's drivers)
-            vf, cf = p.viscous_friction_nm_per_rad_s, p.coulomb_friction_nm
             rp, ry = self.pitch_rate_rad_s, self.yaw_rate_rad_s
-            fp = (-vf * rp - cf * math.tanh(rp / 0.05)) / p.pitch_inertia_kg_m2 - c_pitch_dot
-            fy = (-vf * ry - cf * math.tanh(ry / 0.05)) / p.yaw_inertia_kg_m2 - az
+            fp = self._friction(rp) / p.pitch_inertia_kg_m2 - c_pitch_dot
+            fy = self._friction(ry) / p.yaw_inertia_kg_m2 - az
             self.pitch_rate_rad_s = drivers[0].joint_rate(rp, self.pitch_rad, p.pitch_inertia_kg_m2, fp, dt_s)
             self.yaw_rate_rad_s = drivers[1].joint_rate(ry, self.yaw_rad, p.yaw_inertia_kg_m2, fy, dt_s)
         else:
@@ -195,9 +188,7 @@ class GimbalPlant:
         e00, e01, e02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
         e10, e11, e12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
         e20, e21, e22 = -sp, cp * sr, cp * cr
-        yaw = self.yaw_rad
-        ch, sh = math.cos(yaw), math.sin(yaw)
-        self._yaw_trig = (yaw, ch, sh)
+        ch, sh = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
         cq, sq = math.cos(self.pitch_rad), math.sin(self.pitch_rad)
         b00, b01, b02 = ch * cq, -sh, ch * sq
         b10, b11, b12 = sh * cq, ch, sh * sq

@@ -9,7 +9,7 @@ import random
 
 import pytest
 
-from mavgimbal.rotations import wrap_pi
+from mavgimbal.rotations import euler_to_matrix, matmul, rot_y, rot_z, wrap_pi
 from sitl.simulation import LosStatistics, SimOptions, Simulation
 
 
@@ -66,13 +66,19 @@ def test_a_nan_sample_does_not_hide_the_largest_error_and_nothing_recorded_is_ze
 
 
 def test_the_last_camera_and_error_are_those_of_the_last_step():
-    sim = Simulation(SimOptions(scenario="sway", duration_s=0.5, seed=1, pitch_deg=-10.0, motors="ideal"))
+    sim = Simulation(SimOptions(scenario="sway", duration_s=3.0, seed=1, pitch_deg=-10.0, motors="ideal"))
     assert sim.last_camera_rad == (0.0, 0.0) and sim.last_error_rad == (0.0, 0.0)
     sim.run()
-    x_n, x_e, x_d, _, _, yaw = sim._last  # the recorded sample, against its definition
+    # the line of sight from the plant's joints and the carrier's attitude after the last step:
+    # R_eb(roll, pitch, yaw) R_z(heading joint) R_y(pitch joint), first column
+    roll, c_pitch, yaw = sim._last[3:]
+    r = matmul(matmul(euler_to_matrix(roll, c_pitch, yaw), rot_z(sim.plant.yaw_rad)), rot_y(sim.plant.pitch_rad))
+    x_n, x_e, x_d = r[0][0], r[1][0], r[2][0]
+    assert sim._last[:3] == pytest.approx((x_n, x_e, x_d), abs=1e-12)
     pitch, cam_yaw = math.asin(-x_d), math.atan2(x_e, x_n)
-    assert sim.last_camera_rad == pytest.approx((pitch, cam_yaw), abs=1e-15)
+    assert pitch == pytest.approx(math.radians(sim.target_pitch_deg), abs=math.radians(1.0))  # it got there
+    assert sim.last_camera_rad == pytest.approx((pitch, cam_yaw), abs=1e-12)
     expected = (pitch - math.radians(sim.target_pitch_deg),
                 wrap_pi(cam_yaw - math.radians(sim.target_yaw_deg) - (0.0 if sim.target_yaw_earth else yaw)))
-    assert sim.last_error_rad == pytest.approx(expected, abs=1e-15)
+    assert sim.last_error_rad == pytest.approx(expected, abs=1e-12)
     assert sim.last_error_deg == pytest.approx(tuple(map(math.degrees, expected)), abs=1e-12)

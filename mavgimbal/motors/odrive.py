@@ -380,11 +380,10 @@ class OdriveOutput:
         self._feed_lines = encode_line(f"u {self._axes[0]}", ck) + encode_line(f"u {self._axes[1]}", ck)
         self._error_lines = tuple(encode_line(f"r axis{a}.error", ck) for a in self._axes)
         # the constant part of each batch (feedback reads + the error poll of axis K), and the ``v <axis> ``
-        # prefix of each velocity line with the XOR of its bytes, so a batch formats only the two values
+        # prefix of each velocity line, so a batch formats only the two values
         self._batch_tails = (self._feedback_lines + self._error_lines[0], self._feedback_lines + self._error_lines[1])
         self._v_prefix = tuple(b"v %d " % ax.axis for ax in (params.pitch, params.yaw))
         self._directions = (params.pitch.direction, params.yaw.direction)
-        self._v_prefix_ck = tuple(checksum(x) for x in self._v_prefix)
         self._v_lines: tuple[dict[bytes, bytes], dict[bytes, bytes]] = ({}, {})  # see `_v_line`
         self._period_s = 1.0 / params.command_rate_hz
         self._reply_timeout_s = params.reply_timeout_s
@@ -711,7 +710,8 @@ class OdriveOutput:
         kept = self._v_lines[k]
         if len(kept) >= _V_LINES_KEPT:
             kept.clear()
-        kept[value] = line = b"%s%s*%d\n" % (self._v_prefix[k], value, self._v_prefix_ck[k] ^ reduce(xor, value, 0))
+        body = self._v_prefix[k] + value
+        kept[value] = line = body + b"*%d\n" % checksum(body)
         return line
 
     def _send_batch(self, cmd: MotorCommand, now: float) -> None:
