@@ -391,7 +391,7 @@ _SAMPLE_SET = ("SUPPLY_OUT", "XGYRO_OUT", "YGYRO_OUT", "ZGYRO_OUT", "XACCL_OUT",
                "XTEMP_OUT", "SMPL_PRD")
 _MOTION_NAMES = _SAMPLE_SET[1:7]
 # the 14-bit two's complement value of bits 13:0 of any 16-bit word (ref §4.2), whatever ND and EA are
-_SIGNED14 = [sext(w, 14) for w in range(0x10000)]
+_SIGNED14 = [sext(w, 14) for w in range(0x4000)] * 4  # (bits 15:14 do not change it)
 _new_tuple = tuple.__new__
 
 
