@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from mavgimbal.clock import SimClock
@@ -384,13 +384,22 @@ def test_aux_adc_and_dac() -> None:
     assert sim.register("AUX_DAC") == 0x0F00
 
 
-def _nearest(x: float) -> int:
-    return int(x + 0.5) if x >= 0 else -int(0.5 - x)
+def assert_quantized(value: float, truth: float, lsb: float) -> None:
+    """``value`` is a whole number of LSBs, the nearest to ``truth`` (either neighbour at a tie).
+
+    The truth reaches the output register through radians and the FIR's floating-point sums, so a
+    truth exactly halfway between two codes (9.99999 dps = 136.5 LSB at ±300 °/s) may land on either.
+    """
+    codes = round(value / lsb)
+    assert value == pytest.approx(codes * lsb, abs=1e-9)
+    assert abs(codes * lsb - truth) <= lsb / 2 + 1e-9
 
 
 @given(st.sampled_from([300, 150, 75]),
        st.lists(st.floats(-70.0, 70.0), min_size=3, max_size=3),
        st.lists(st.floats(-9.5, 9.5), min_size=3, max_size=3))
+@example(300, [0.0, 0.0, 9.99999], [0.0, 0.0, 0.0])  # a tie, 136.5 LSB
+@example(300, [0.0, 0.0, 10.0], [0.0, 0.0, 1.0])  # 136.5003 LSB: the nearest code only
 @settings(max_examples=40, deadline=None)
 def test_driver_returns_the_truth_quantized_to_the_lsb(rng: int, rates_dps: list[float],
                                                         forces_g: list[float]) -> None:
@@ -401,5 +410,5 @@ def test_driver_returns_the_truth_quantized_to_the_lsb(rng: int, rates_dps: list
     assert isinstance(r, ImuSample)
     lsb = {300: 0.07326, 150: 0.03663, 75: 0.018315}[rng]
     for j in range(3):
-        assert math.degrees(r.gyro_rad_s[j]) == pytest.approx(_nearest(rates_dps[j] / lsb) * lsb, abs=1e-9)
-        assert r.accel_m_s2[j] == pytest.approx(_nearest(forces_g[j] / 2.522e-3) * 2.522e-3 * G, abs=1e-9)
+        assert_quantized(math.degrees(r.gyro_rad_s[j]), rates_dps[j], lsb)
+        assert_quantized(r.accel_m_s2[j], forces_g[j] * G, 2.522e-3 * G)
