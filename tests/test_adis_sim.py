@@ -399,7 +399,7 @@ def assert_quantized(value: float, truth: float, lsb: float) -> None:
        st.lists(st.floats(-70.0, 70.0), min_size=3, max_size=3),
        st.lists(st.floats(-9.5, 9.5), min_size=3, max_size=3))
 @example(300, [0.0, 0.0, 9.99999], [0.0, 0.0, 0.0])  # a tie, 136.5 LSB
-@example(300, [0.0, 0.0, 10.0], [0.0, 0.0, 1.0])  # 136.5003 LSB: the nearest code only
+@example(300, [0.0, 0.0, 10.0], [0.0, 0.0, 1.0])  # 136.5001 LSB: the nearest code only
 @settings(max_examples=40, deadline=None)
 def test_driver_returns_the_truth_quantized_to_the_lsb(rng: int, rates_dps: list[float],
                                                         forces_g: list[float]) -> None:
