@@ -387,8 +387,9 @@ def test_aux_adc_and_dac() -> None:
 def assert_quantized(value: float, truth: float, lsb: float) -> None:
     """``value`` is a whole number of LSBs, the nearest to ``truth`` (either neighbour at a tie).
 
-    The truth reaches the output register through radians and the FIR's floating-point sums, so a
-    truth exactly halfway between two codes (9.99999 dps = 136.5 LSB at ±300 °/s) may land on either.
+    The twin rounds half away from zero, but what it rounds is the FIR's output, a floating-point sum
+    of the taps: a truth exactly halfway between two codes (9.99999 dps, 136.5 LSB at ±300 °/s, where
+    the conversions to radians and back are exact) leaves the FIR a rounding error below the tie.
     """
     codes = round(value / lsb)
     assert value == pytest.approx(codes * lsb, abs=1e-9)
