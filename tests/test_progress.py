@@ -74,6 +74,8 @@ def test_experiments_draw_a_bar_with_the_remaining_time_on_a_terminal() -> None:
 
 
 def test_a_long_lockstep_sim_says_how_long_it_still_takes() -> None:
-    rc, err = _on_a_terminal("sim", "--duration", "12")
+    # 60 simulated seconds take several wall seconds on any machine, so the pace is known (after 1 s)
+    # while the run still goes
+    rc, err = _on_a_terminal("sim", "--duration", "60")
     assert rc == 0, err
-    assert "% of 12 s, " in err and " left" in err
+    assert "% of 60 s, " in err and " left" in err
