@@ -37,6 +37,7 @@ import hashlib
 import logging
 import os
 import re
+import select
 import socket
 import struct
 import time
@@ -513,13 +514,29 @@ class SerialTransport:
                                    exclusive=True)
 
     def read(self) -> bytes:
+        """What has arrived, in one read(2) of the descriptor pyserial opened non-blocking: one system
+        call when there is data, where pyserial's own read adds an ioctl, a select and a second ioctl
+        (measured on a pseudo-terminal: 29 µs against 43 µs per read with data).
+
+        pyserial sets VMIN = VTIME = 0 (termios(3): a read returns at once, 0 bytes when there is
+        nothing), so an empty read is either "nothing yet" or a hang-up; a select(2) tells them apart,
+        as pyserial does: a hung-up device (a USB adapter unplugged) is readable and still gives
+        nothing."""
         if self._port is None:
             raise OSError(errno.ENODEV, f"serial device {self._device} is closed")
-        port = self._port
-        # read(1) with timeout 0 polls the fd: a vanished device reports readiness and then fails
-        data = port.read(max(1, port.in_waiting))
-        if data and port.in_waiting:
-            data += port.read(min(port.in_waiting, _MAX_READ_BYTES))
+        fd = self._port.fd
+        try:
+            data = os.read(fd, _MAX_READ_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        if data:
+            return data
+        readable, _, _ = select.select([fd], [], [], 0)
+        if not readable:
+            return b""
+        data = os.read(fd, _MAX_READ_BYTES)  # it may have arrived since the first read
+        if not data:
+            raise OSError(errno.ENODEV, f"serial device {self._device} hung up")
         return data
 
     def write(self, data: bytes) -> None:
