@@ -19,7 +19,13 @@ figures are that machine's.
 `--data-ready` wakes the loop on the simulated part's data-ready edge (`imu.data_ready_gpio`; DIO1 of
 `sitl.adis16350.SimulatedDataReadyLine`) instead of the absolute-time sleep.
 
-Usage: python bench/bench_loop.py [--duration 10] [--busy 4] [--priority 50] [--cpu 1] [--data-ready] [--json]
+`--log DIR` runs `run`'s onboard log (the recorder and its writer process, `log.folder` DIR) and measures
+its cost on this path: the recorder is attached in alternate blocks of `LOG_BLOCK` cycles, and the app's
+own CPU time inside each cycle (the world's part behind the SPI bus taken off) is summed for each kind of
+block, so both figures see the same machine load; printed as the ratio with / without (target <= 1.10).
+
+Usage: python bench/bench_loop.py [--duration 10] [--busy 4] [--priority 50] [--cpu 1] [--data-ready] [--log DIR]
+       [--json]
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ import numpy as np  # noqa: E402
 
 from mavgimbal import config, service  # noqa: E402
 from mavgimbal.clock import MonotonicClock  # noqa: E402
-from mavgimbal.hardware import open_hardware_app, run_loop  # noqa: E402
+from mavgimbal.hardware import open_hardware_app, open_recorder_for_run, run_loop  # noqa: E402
 from mavgimbal.link import open_transport  # noqa: E402
 from mavgimbal.types import ImuSample  # noqa: E402
 from sitl.adis16350 import SimulatedAdis16350, SimulatedDataReadyLine  # noqa: E402
@@ -52,6 +58,8 @@ from sitl.simulation import SAMPLE_PERIOD_S, free_udp_port  # noqa: E402
 
 TARGET_CPU_SHARE = 0.10
 TARGET_P99_MS = 1.5
+TARGET_LOG_RATIO = 1.10
+LOG_BLOCK = 256
 
 
 class TimedBus:
@@ -89,7 +97,8 @@ def stop_busy_loops(procs: list[subprocess.Popen]) -> None:
             p.wait()
 
 
-def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_ready: bool) -> dict[str, Any]:
+def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_ready: bool,
+            log_dir: str | None = None) -> dict[str, Any]:
     cfg = config.default_config()
     if data_ready:
         cfg["imu"]["data_ready_gpio"] = "gpiochip0:25"  # the simulated part's DIO1 stands for it
@@ -107,7 +116,11 @@ def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_r
     ap_end = open_transport(f"udpout:127.0.0.1:{port}")
     autopilot = SimulatedAutopilot(ap_end, boot_s=clock.now_s(), seed=seed)
     motion = SCENARIOS[DEFAULT_SCENARIO].motion()
-    app = open_hardware_app(cfg, clock, bus=bus)  # type: ignore[arg-type]
+    recorder = None
+    if log_dir is not None:
+        cfg["log"]["folder"] = log_dir
+        recorder = open_recorder_for_run(cfg)
+    app = open_hardware_app(cfg, clock, bus=bus, recorder=recorder)  # type: ignore[arg-type]
     setup = service.apply_realtime({"realtime_priority": priority, "cpu_affinity": cpus, "gc_freeze": True})
 
     world = {"cpu_s": 0.0, "last_t": clock.now_s()}
@@ -120,9 +133,21 @@ def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_r
         sleep_until(t_s)
         late.append(clock.now_s() - t_s)
 
+    # with the log: the recorder in alternate blocks of cycles, and the app's CPU time per cycle in each
+    log_cpu = [0.0, 0.0]
+    log_cycles = [0, 0]
+
     def timed_step() -> Any:
         t = time.monotonic()
-        result = step()
+        if recorder is None:
+            result = step()
+        else:
+            on = (app.cycles // LOG_BLOCK) & 1
+            app.recorder = recorder if on else None
+            c0, w0 = time.thread_time(), bus.cpu_s
+            result = step()
+            log_cpu[on] += time.thread_time() - c0 - (bus.cpu_s - w0)
+            log_cycles[on] += 1
         if isinstance(result, ImuSample):
             fresh_t.append(t)
         return result
@@ -165,12 +190,15 @@ def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_r
              data_ready=line)
     fresh_t.clear()
     late.clear()
+    log_cpu[:] = [0.0, 0.0]
+    log_cycles[:] = [0, 0]
     world["cpu_s"] = 0.0
     bus.cpu_s = 0.0
     cpu0, wall0 = time.thread_time(), time.monotonic()
     run_loop(app, clock, 1.0 / 819.2, lambda: clock.now_s() >= end, before_cycle=world_step, data_ready=line)
     cpu_s, wall_s = time.thread_time() - cpu0, time.monotonic() - wall0
     app.motors.close()
+    app.recorder = recorder
     app.close()
     ap_end.close()
     device_end.close()
@@ -192,6 +220,13 @@ def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_r
                          "p99": round(float(np.percentile(late_us, 99)), 1) if len(late_us) else None},
         "imu_retries": app.imu_retries,
         "imu_faults": dict(app.imu_faults),
+        "log": None if recorder is None else {
+            "cycle_cpu_us_without": round(log_cpu[0] / log_cycles[0] * 1e6, 2),
+            "cycle_cpu_us_with": round(log_cpu[1] / log_cycles[1] * 1e6, 2),
+            "ratio": round(log_cpu[1] / log_cycles[1] / (log_cpu[0] / log_cycles[0]), 4),
+            "block_cycles": LOG_BLOCK,
+            "dropped_chunks": recorder.dropped_chunks,
+        },
     }
 
 
@@ -204,6 +239,7 @@ def main() -> int:
     ap.add_argument("--cpu", type=int, action="append", default=[], help="service.cpu_affinity (repeatable)")
     ap.add_argument("--data-ready", action="store_true",
                     help="wake on the simulated part's data-ready edge (imu.data_ready_gpio) instead of sleeping")
+    ap.add_argument("--log", metavar="DIR", help="run's onboard log into DIR, its cost measured in paired blocks")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     load_before = os.getloadavg()[0]
@@ -211,7 +247,7 @@ def main() -> int:
     try:
         if busy:
             time.sleep(2.0)
-        out = measure(args.duration, args.seed, args.priority, args.cpu, args.data_ready)
+        out = measure(args.duration, args.seed, args.priority, args.cpu, args.data_ready, args.log)
     finally:
         stop_busy_loops(busy)
     out["busy_loops"] = args.busy
@@ -235,6 +271,12 @@ def main() -> int:
     woke = (f"past the deadline p50 {late['p50']:.1f} µs, p99 {late['p99']:.1f} µs" if late["p50"] is not None
             else "on the edge")
     print(f"wake: {out['wake']}, {woke}; IMU retries {out['imu_retries']}, faults {out['imu_faults']}")
+    lg = out["log"]
+    if lg is not None:
+        print(f"onboard log, paired blocks of {lg['block_cycles']} cycles: the app's CPU per cycle without the log "
+              f"{lg['cycle_cpu_us_without']:.1f} µs, with {lg['cycle_cpu_us_with']:.1f} µs: ratio {lg['ratio']:.3f} "
+              f"(target <= {TARGET_LOG_RATIO:.2f}: {'met' if lg['ratio'] <= TARGET_LOG_RATIO else 'NOT met'}); "
+              f"chunks dropped {lg['dropped_chunks']}")
     return 0
 
 
