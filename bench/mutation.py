@@ -98,7 +98,8 @@ def _configure(root: Path, target: Target, jobs: int) -> None:
         "also_copy": ["sitl", "tests", "docs", "README.md", "systemd", "bench"],
         "pytest_add_cli_args_test_selection": sorted(str(p.relative_to(root)) for pattern in target.tests
                                                      for p in root.glob(pattern)),
-        "pytest_add_cli_args": ["-p", "no:cacheprovider", "-q", "-m", "not index"],
+        # -n 0: mutmut runs pytest in its own process and counts the tests there (no xdist workers)
+        "pytest_add_cli_args": ["-p", "no:cacheprovider", "-q", "-m", "not index", "-n", "0"],
         "timeout_multiplier": 5.0,
     }
     text += "\n[tool.mutmut]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in section.items())
