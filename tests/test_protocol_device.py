@@ -296,3 +296,29 @@ def test_mode_b_manager_is_the_vehicle_the_vehicle_module_reports():
     assert p.setpoint.mode is SetpointMode.NEUTRAL and p.counters["device_setpoints_ignored"] == 1
     p.handle(dev_sp(Peer(7, 1), 12, q, target=(0, 154)), 1.0, "autopilot")
     assert p.setpoint.pitch_rad == pytest.approx(-30 * D, abs=1e-6)
+
+
+def test_mode_b_parameters_belong_to_the_manager_while_it_drives_the_gimbal():
+    """While the autopilot's gimbal manager sends 284 (within no_manager_timeout_s), a PARAM_SET from
+    anyone else would fight it: only the manager may configure; once it has gone quiet, anyone may."""
+    p = proto(ProtocolMode.DEVICE)
+    assert p.may_configure((GCS.sysid, GCS.compid), 0.5)  # nobody drives the gimbal yet
+    p.handle(dev_sp(AP, 12, euler_to_quat(0, -30 * D, 0)), 1.0, "autopilot")
+    assert not p.may_configure((GCS.sysid, GCS.compid), 1.5)
+    assert p.may_configure((AP.sysid, AP.compid), 1.5)
+    assert not p.may_configure((GCS.sysid, GCS.compid), 5.9)  # 4.9 s after the last 284: the manager still drives
+    assert p.may_configure((GCS.sysid, GCS.compid), 6.2)  # 5.2 s: past the 5 s timeout, the manager is gone
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_unknown_heading_rate_is_reported_as_nan_not_as_a_number(mode):
+    """A vehicle heading with a non-finite heading rate (autopilot sent NaN): the status still goes out,
+    with the heading as delta_yaw and NaN for what depends on the rate (NaN = unknown, message spec)."""
+    p = proto(mode)
+    state = gimbal_state(heading_deg=40.0, heading_rate=NAN, rate=(0.0, 0.1, 0.3))
+    st = status_of(p, state)
+    assert st.flags & 32  # vehicle frame: z rate relative to the vehicle needs the heading rate
+    assert st.delta_yaw == pytest.approx(40 * D, abs=1e-5)
+    assert math.isnan(st.delta_yaw_velocity)
+    assert math.isnan(st.angular_velocity_z)
+    assert math.isfinite(st.angular_velocity_x) and math.isfinite(st.angular_velocity_y)

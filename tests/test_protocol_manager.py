@@ -669,3 +669,30 @@ def test_configure_refuses_identities_that_cannot_exist(mode):
     assert p.primary == (255, 190)
     assert result(p.handle(QGC.long(1001, 0, 0, -1, -1, NAN, NAN, 0), 1.0, "gcs")) == 0  # no one
     assert p.primary == (0, 0)
+
+
+@pytest.mark.parametrize("mode", MANAGER_MODES)
+def test_pitchyaw_accepts_the_ends_of_its_pitch_range(mode):
+    """MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW param 1: pitch in degrees, -180 to 180, both ends included
+    (common.xml); the mechanical limits are the shaper's business, not a reason to deny."""
+    for pitch in (180.0, -180.0):
+        p = proto(mode)
+        assert result(p.handle(QGC.long(1000, pitch, 0, NAN, NAN, 12, 0, 0), 1.0, "gcs")) == \
+            m.MAV_RESULT_ACCEPTED, pitch
+        assert abs(p.setpoint.pitch_rad) == pytest.approx(math.pi)
+    p = proto(mode)
+    assert result(p.handle(QGC.long(1000, 180.01, 0, NAN, NAN, 12, 0, 0), 1.0, "gcs")) == \
+        m.MAV_RESULT_DENIED
+
+
+@pytest.mark.parametrize("mode", MANAGER_MODES)
+def test_the_ack_counter_counts_the_acks_on_the_wire(mode):
+    """counters["acks"] is what a diagnostics reader compares with the COMMAND_ACKs a ground station saw:
+    one per answered command, accepted, denied or unsupported alike."""
+    p = proto(mode)
+    sent = 0
+    for params in ((1000, -10, 5, NAN, NAN, 12, 0, 0), (1000, 500, 0, NAN, NAN, 12, 0, 0), (31999,),
+                   (512, 280), (1000, -20, 0, NAN, NAN, 12, 0, 0)):
+        sent += len(acks(p.handle(QGC.long(*params), 1.0, "gcs")))
+    assert sent == 5
+    assert p.counters["acks"] == sent
