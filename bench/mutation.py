@@ -50,7 +50,8 @@ TARGETS = (
     Target("gimbal_protocol", ("mavgimbal/gimbal_protocol.py",),
            ("tests/test_protocol_commands.py", "tests/test_protocol_device.py", "tests/test_protocol_manager.py",
             "tests/test_every_message.py")),
-    Target("vehicle", ("mavgimbal/vehicle.py",), ("tests/test_vehicle.py",)),
+    # test_link.py: §14 H 53-55 (286 consumed, requested when absent, ATTITUDE fallback, staleness)
+    Target("vehicle", ("mavgimbal/vehicle.py",), ("tests/test_vehicle.py", "tests/test_link.py")),
     Target("params", ("mavgimbal/params.py",), ("tests/test_params.py",)),
     Target("estimation", ("mavgimbal/estimation/*",), ("tests/test_estimator*.py",)),
     Target("setpoints", ("mavgimbal/setpoints.py",), ("tests/test_setpoints.py",)),
@@ -71,6 +72,12 @@ EQUIVALENT: dict[str, str] = {
         "len(a) >= 32 instead of > 32: a 32-byte line then takes the byte-by-byte XOR instead of the fold, "
         "which is exact up to 32 bytes: the same checksum either way "
         "(test_the_folded_checksum_is_the_byte_by_byte_xor_at_every_length)",
+    "mavgimbal.vehicle.xǁVehicleǁ__init____mutmut_53":
+        "_state = None instead of an empty VehicleState: never returned, since the first state() call finds "
+        "no cached interval (_state_from_s = inf) and a 3-tuple key never equals the initial ()",
+    "mavgimbal.vehicle.xǁVehicleǁstate__mutmut_22":
+        "the cache's end at received_s - timeout instead of + timeout: the cached value is never reused, "
+        "state() re-derives it every call, and re-deriving yields the same value (the cache only saves work)",
 }
 
 _KILLED = {"killed", "timeout", "caught by type check"}

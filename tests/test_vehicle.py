@@ -354,3 +354,88 @@ def test_px4_recording_keeps_the_carrier_fresh_after_the_first_report():
     assert worst_age < 0.3, worst_age
     assert side.vehicle.autopilot == (1, 1)
     assert side.vehicle._aligner286.skew == pytest.approx(1 / 0.982 - 1, abs=5e-3)
+
+
+# ---------------------------------------------------------------- the pure Vehicle, fed decoded messages
+
+
+def _pinned(**link_cfg):
+    v = Vehicle(link_cfg, Identity(0))
+    assert v.admit(AP.heartbeat(), "autopilot", 1.0)
+    return v
+
+
+def test_attitude_fallback_heading_rate_from_the_body_rates():
+    """ATTITUDE (no 286): the heading rate is ψ̇ of the Euler kinematics. A vehicle rolled 20°, pitched
+    10°, turning at 0.2 rad/s about the vertical has body rates p = -ψ̇ sinθ, q = ψ̇ sinφ cosθ,
+    r = ψ̇ cosφ cosθ (Z-Y-X Euler angles); the carrier reports ψ̇ = 0.2 rad/s back, and its source."""
+    v = _pinned()
+    roll, pitch, yaw, psi_dot = math.radians(20), math.radians(10), math.radians(30), 0.2
+    p = -psi_dot * math.sin(pitch)
+    q = psi_dot * math.sin(roll) * math.cos(pitch)
+    r = psi_dot * math.cos(roll) * math.cos(pitch)
+    assert v.admit(AP.wire(m.MAVLink_attitude_message(1000, roll, pitch, yaw, p, q, r)), "autopilot", 1.0)
+    cs = v.state(1.01).attitude
+    assert cs is not None and cs.source == "ATTITUDE"
+    assert cs.heading_rad == pytest.approx(yaw, abs=1e-5)
+    assert cs.heading_rate_rad_s == pytest.approx(psi_dot, abs=1e-5)
+    assert cs.rate_body_rad_s == pytest.approx((p, q, r), abs=1e-6)
+    assert v.stats()["autopilot_state_source"] == "ATTITUDE"
+    quat = euler_to_quat(roll, pitch, yaw)
+    v.admit(AP.wire(m.MAVLink_attitude_quaternion_message(1100, *quat, p, q, r, [0.0] * 4)), "autopilot", 1.1)
+    cs = v.state(1.11).attitude
+    assert cs.source == "ATTITUDE_QUATERNION" and cs.heading_rate_rad_s == pytest.approx(psi_dot, abs=1e-5)
+
+
+def test_the_published_state_carries_the_time_it_was_made():
+    v = _pinned()
+    v.admit(AP.wire(m.MAVLink_autopilot_state_for_gimbal_device_message(
+        0, 0, 1_000_000, list(euler_to_quat(0, 0, 0.3)), 0, NAN, NAN, NAN, 0, NAN, 0, 0, 0.0)), "autopilot", 2.0)
+    st = v.state(2.0)
+    assert st.t_s == 2.0 and (st.system_id, st.component_id) == (1, 1) and st.link_name == "autopilot"
+
+
+def test_the_answer_to_our_stream_request_is_the_autopilots_only():
+    """autopilot_state_ack: None until the autopilot answered SET_MESSAGE_INTERVAL, then its MAV_RESULT
+    (an ArduPilot without 286 answers UNSUPPORTED); an ACK on another link is not the autopilot's."""
+    v = _pinned()
+    assert v.autopilot_state_ack is None
+    ack = m.MAVLink_command_ack_message(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAV_RESULT_UNSUPPORTED, 0, 0, 0, 0)
+    v.admit(Peer(255, 190).wire(ack), "gcs", 1.5)
+    assert v.autopilot_state_ack is None
+    v.admit(AP.wire(ack), "autopilot", 2.0)
+    assert v.autopilot_state_ack == m.MAV_RESULT_UNSUPPORTED
+
+
+def test_an_autopilot_change_is_logged_and_counted(caplog):
+    """The operator's log says which system we joined, and which autopilot fell silent for how long
+    before another was followed; stats count every autopilot pinned."""
+    caplog.set_level("INFO", logger="mavgimbal.vehicle")
+    v = _pinned(autopilot_lost_s=3.0)
+    assert [r.getMessage() for r in caplog.records] == ["system id 1 learned from the autopilot's HEARTBEAT"]
+    assert v.admit(OTHER_AP.heartbeat(), "autopilot", 5.5)
+    assert "autopilot 1/1 silent for 4.5 s: now following 42/1" in caplog.text
+    assert "system id 42 learned" in caplog.text
+    assert v.stats()["autopilots_pinned"] == 2 and v.stats()["autopilot"] == [42, 1]
+
+
+def test_an_unsigned_autopilot_message_is_refused_as_not_signed(caplog):
+    caplog.set_level("WARNING", logger="mavgimbal.vehicle")
+    v = Vehicle({}, Identity(0), signing=True)
+    assert not v.admit(AP.heartbeat(), "autopilot", 1.0)
+    assert "HEARTBEAT from 1/1 refused: not signed" in caplog.text
+    assert v.refused["HEARTBEAT"] == 1 and v.autopilot is None
+
+
+def test_stats_report_the_autopilot_clock_skew():
+    """An autopilot whose boot clock runs 5 % fast: stats give the offset's slope against its clock,
+    1/1.05 - 1 = -4.76 %, for 286 (and nothing measured for ATTITUDE, which did not come)."""
+    v = _pinned()
+    for i in range(1500):  # 30 s at 50 Hz
+        now = 2.0 + i * 0.02
+        msg = m.MAVLink_autopilot_state_for_gimbal_device_message(
+            0, 0, int(1.05 * now * 1e6), list(euler_to_quat(0, 0, 0.3)), 0, NAN, NAN, NAN, 0, NAN, 0, 0, 0.0)
+        v.admit(AP.wire(msg), "autopilot", now + 0.002)
+    skew = v.stats()["clock_skew"]
+    assert skew["286"] == pytest.approx(1 / 1.05 - 1, abs=1e-3)
+    assert skew["attitude"] == 0.0
