@@ -78,6 +78,18 @@ EQUIVALENT: dict[str, str] = {
     "mavgimbal.vehicle.xǁVehicleǁstate__mutmut_22":
         "the cache's end at received_s - timeout instead of + timeout: the cached value is never reused, "
         "state() re-derives it every call, and re-deriving yields the same value (the cache only saves work)",
+    "mavgimbal.setpoints.x__clamp__mutmut_3":
+        "x <= lo instead of x < lo: at x == lo both return lo (a ±0 difference at lo = 0 only changes the "
+        "sign of a zero the shaper then steps towards, the same step)",
+    "mavgimbal.setpoints.xǁSetpointShaperǁ__init____mutmut_12":
+        "at_pitch_limit = True before the first update: both branches of every update assign it, and it is "
+        "read only after an update (the stabilizer's state() keeps its own at_pitch_limit)",
+    "mavgimbal.setpoints.xǁSetpointShaperǁupdate__mutmut_8":
+        "sp is still[1] (a float) instead of still[0]: the at-rest shortcut is never taken, and the full "
+        "update it stands for leaves the same states (test_a_long_hold_with_the_shortcut_equals_the_full_update)",
+    "mavgimbal.setpoints.xǁ_Axisǁ__init____mutmut_2":
+        "angle_rad = 1.0 before the first update: the first update resets it to the measured camera attitude "
+        "before it is used, and nothing reads the references before an update",
 }
 
 _KILLED = {"killed", "timeout", "caught by type check"}

@@ -548,3 +548,45 @@ def test_a_long_hold_with_the_shortcut_equals_the_full_update(sp, heading, conti
     meas = dict(camera_pitch_rad=D(-3.0), camera_yaw_vehicle_rad=D(2.0), frame_pitch_rad=D(-1.0),
                 frame_yaw_rad=D(1.5))
     _hold_both(fast, full, sp, 0.0, DT, int(6.0 / DT), heading, meas)
+
+
+def test_a_pitch_rate_beside_a_yaw_angle_stops_at_the_limit_and_expires():
+    """PITCHYAW with pitch NaN, a pitch rate and a yaw angle: the pitch turns up until the 30° limit and
+    stays, reported at the limit while the rate pushes (GIMBAL_DEVICE_ERROR_FLAGS_AT_PITCH_LIMIT); the
+    rate not refreshed for 1 s (§12) no longer pushes: the flag clears and the expiry is reported."""
+    r = Run()
+    sp = angle(yaw=0.0, pitch_rate=D(90.0), t=0.0)  # yaw: straight ahead, where the camera is
+    r.run(sp, 0.9)
+    assert r.s.pitch_rad == pytest.approx(P.pitch_max_rad, abs=1e-4) and r.s.pitch_rate_rad_s == 0.0
+    assert r.s.at_pitch_limit and not r.s.rates_expired
+    assert r.s.yaw_rad == 0.0
+    r.run(sp, 0.2)  # the rate is 1.1 s old
+    assert r.s.rates_expired and not r.s.at_pitch_limit
+    assert r.s.pitch_rad == pytest.approx(P.pitch_max_rad, abs=1e-4)  # stays where it stopped
+
+
+def test_starting_up_retracted_starts_from_the_joint_angles():
+    """The first setpoint is RETRACT (a gimbal parked at power-up) on a carrier pitched up 20°: the joint
+    reference starts where the pitch joint is (-30°), not at the camera's horizon pitch (-10°), so the
+    motors see no step."""
+    r = Run(pitch=D(-10.0), yaw=D(4.0), frame_pitch=D(-30.0), frame_yaw=D(6.0))
+    r.run(GimbalSetpoint(SetpointMode.RETRACT), DT)
+    assert not r.s.stabilize
+    assert r.s.pitch_rad == pytest.approx(D(-30.0), abs=1e-4)
+    assert r.s.yaw_rad == pytest.approx(D(6.0), abs=1e-4)
+
+
+def test_the_status_before_the_first_imu_sample_is_in_the_vehicle_frame():
+    """The app publishes the gimbal's state before the IMU's first sample has arrived (the ADIS16350
+    needs its start-up time): the stabilizer then reports its shaper not yet updated, in the vehicle
+    frame, and the protocol sends that status."""
+    from mavgimbal.gimbal_protocol import GimbalProtocol, ProtocolMode
+    from mavgimbal.stabilizer import Stabilizer
+    from mavgimbal.types import GimbalDeviceError
+
+    st = Stabilizer()
+    state = st.state(0.0, GimbalSetpoint(), None, None, GimbalDeviceError.NONE)
+    assert state.yaw_frame is YawFrame.VEHICLE
+    out = GimbalProtocol(mode=ProtocolMode.STANDALONE, own_system=1, own_component=154).tick(0.0, state)
+    status = [o.msg for o in out if o.msg.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
+    assert len(status) == 1 and status[0].flags & 32  # GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
