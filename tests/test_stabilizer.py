@@ -469,3 +469,93 @@ def test_the_simulated_autopilot_reports_its_own_attitude_error_not_the_truth():
     assert _reported_attitudes(3) == att  # the run's seed decides it
     assert _reported_attitudes(4)[-1] != att[-1]
     assert all(a == (0.0, 0.0) for a in _reported_attitudes(3, AttitudeError.none()))
+
+
+# ---------------------------------------------------------------- configuration rules and the reported state
+
+
+def test_a_config_with_the_shared_gains_of_earlier_versions_sets_both_axes():
+    """A config file written before the gains were per axis (``stabilizer.rate_p_gain``) keeps working:
+    the value reaches both axes."""
+    from mavgimbal.stabilizer import split_shared_gains
+
+    data = split_shared_gains({"stabilizer": {"rate_p_gain": 1.5, "angle_gain_per_s": 12.0}})
+    st = data["stabilizer"]
+    assert st == {"pitch_rate_p_gain": 1.5, "yaw_rate_p_gain": 1.5, "pitch_angle_gain_per_s": 12.0,
+                  "yaw_angle_gain_per_s": 12.0}
+
+
+def _check(**stab):
+    from mavgimbal.stabilizer import validate
+
+    cfg = config.default_config()
+    cfg["stabilizer"].update(stab)
+    return validate(cfg["stabilizer"], cfg)
+
+
+def test_the_neutral_position_may_sit_on_a_limit_but_not_beyond():
+    """A neutral that looks straight down at the lower pitch stop (-90°, a mapping camera) is a valid
+    config; one beyond the yaw limits is refused with the key and the allowed range, unless the heading
+    joint turns without end (no yaw limits)."""
+    assert _check(neutral_pitch_deg=-90.0, pitch_min_deg=-90.0) == []
+    assert _check(neutral_pitch_deg=30.0, pitch_max_deg=30.0) == []
+    assert _check(neutral_yaw_deg=160.0) == []
+    assert _check(neutral_yaw_deg=170.0) == [
+        "stabilizer.neutral_yaw_deg: 170 is outside the yaw limits (allowed: -160 .. 160)"]
+    assert _check(neutral_yaw_deg=170.0, yaw_continuous=True) == []
+
+
+def test_a_bad_lever_arm_is_refused_naming_the_key_and_what_is_allowed():
+    from mavgimbal.schema import ConfigError
+
+    with pytest.raises(ConfigError) as err:
+        Stabilizer(StabilizerParams(imu_lever_arm_m=(0.04, math.nan, 0.07)))
+    assert err.value.problems == ["stabilizer.imu_lever_arm_m: expected 3 finite numbers, got [0.04, nan, 0.07] "
+                                  "(allowed: a list of 3 numbers)"]
+
+
+def test_the_state_before_the_first_sample_is_a_centred_gimbal_without_faults():
+    """What the gimbal reports at power-up, before the IMU's first sample, without encoders: joints at the
+    centre the heading-joint estimate starts from, no limit flags, not retracted, vehicle frame."""
+    st = Stabilizer()
+    s = st.state(0.0, GimbalSetpoint(), None, None, GimbalDeviceError.NONE)
+    assert (s.frame_pitch_rad, s.frame_yaw_rad) == (0.0, 0.0)
+    assert s.failure_flags == GimbalDeviceError.NONE and s.yaw_frame is YawFrame.VEHICLE
+    assert s.details["retracted"] is False
+
+
+def test_a_limit_flag_adds_to_the_faults_it_is_reported_with():
+    """A camera held at its pitch stop while the motor driver reports a fault: the status carries both
+    (GIMBAL_DEVICE_ERROR_FLAGS_AT_PITCH_LIMIT | MOTOR_ERROR), neither hides the other."""
+    st = Stabilizer()
+    up = GimbalSetpoint(SetpointMode.ANGLE, pitch_rad=D(80.0), yaw_rad=0.0)  # beyond the 30° limit
+    st.update(sample(0.0), up, None, (0.0, 0.0))
+    s = st.state(0.0, up, None, (0.0, 0.0), GimbalDeviceError.MOTOR_ERROR)
+    assert s.failure_flags == GimbalDeviceError.AT_PITCH_LIMIT | GimbalDeviceError.MOTOR_ERROR
+
+
+def test_the_state_reports_the_vehicles_heading_rate_while_the_carrier_is_fresh():
+    """delta_yaw_velocity of GIMBAL_DEVICE_ATTITUDE_STATUS: the vehicle turning at 0.3 rad/s."""
+    st = Stabilizer()
+    c = CarrierState(0.0, 0.0, euler_to_quat(0.0, 0.0, 0.5), (0.0, 0.0, 0.3), 0.5, 0.3, "ATTITUDE")
+    st.update(sample(0.0), HOLD, c, (0.0, 0.0))
+    s = st.state(0.0, HOLD, c, (0.0, 0.0), GimbalDeviceError.NONE)
+    assert s.vehicle_heading_rad == pytest.approx(0.5, abs=1e-9)
+    assert s.vehicle_heading_rate_rad_s == pytest.approx(0.3, abs=1e-9)
+
+
+def test_a_parked_gimbal_stays_unpowered_when_its_joints_sag():
+    """Once retracted, the motors are off; the camera then sinks under gravity (the joints move by 5°):
+    the gimbal stays parked and unpowered, reported retracted, rather than driving back."""
+    st = Stabilizer()
+    retract = GimbalSetpoint(SetpointMode.RETRACT)
+    cmd = None
+    for k in range(int(3.0 / DT)):
+        sh = st.shaper
+        cmd = st.update(sample(k * DT), retract, None, (sh.pitch_rad, sh.yaw_rad))
+    assert cmd.state is MotorState.OFF
+    sagged = (st.shaper.pitch_rad + D(5.0), st.shaper.yaw_rad - D(5.0))
+    for k in range(int(3.0 / DT), int(3.5 / DT)):
+        cmd = st.update(sample(k * DT), retract, None, sagged)
+        assert cmd.state is MotorState.OFF
+    assert st.state(3.5, retract, None, sagged, GimbalDeviceError.NONE).details["retracted"] is True
