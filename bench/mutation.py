@@ -53,7 +53,8 @@ TARGETS = (
     # test_link.py: §14 H 53-55 (286 consumed, requested when absent, ATTITUDE fallback, staleness)
     Target("vehicle", ("mavgimbal/vehicle.py",), ("tests/test_vehicle.py", "tests/test_link.py")),
     Target("params", ("mavgimbal/params.py",), ("tests/test_params.py",)),
-    Target("estimation", ("mavgimbal/estimation/*",), ("tests/test_estimator*.py",)),
+    # test_replay.py: evaluate.py's peers (ahrs, imufusion) and the replay of real BROAD trials
+    Target("estimation", ("mavgimbal/estimation/*",), ("tests/test_estimator*.py", "tests/test_replay.py")),
     Target("setpoints", ("mavgimbal/setpoints.py",), ("tests/test_setpoints.py",)),
     Target("stabilizer", ("mavgimbal/stabilizer.py",), ("tests/test_stabilizer.py",)),
 )
@@ -90,6 +91,9 @@ EQUIVALENT: dict[str, str] = {
     "mavgimbal.setpoints.xǁ_Axisǁ__init____mutmut_2":
         "angle_rad = 1.0 before the first update: the first update resets it to the measured camera attitude "
         "before it is used, and nothing reads the references before an update",
+    "mavgimbal.estimation.common.xǁEstimatorBaseǁupdate_batch__mutmut_33":
+        "np.array(..., dtype=None) instead of float: every estimator's quaternion holds floats, so numpy "
+        "infers float64 all the same (an empty batch too)",
 }
 
 _KILLED = {"killed", "timeout", "caught by type check"}
@@ -104,6 +108,15 @@ def _copy_repository(dest: Path) -> None:
         if src.is_file():
             (dest / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dest / name)
+
+
+def _link_shared_data(root: Path) -> None:
+    """The shared data folder (real recordings, BROAD trials) where the tests look for it: beside the
+    folder mutmut runs them in (``mutants/``, inside the copy). Without it the real-data tests skip, and
+    the code only they reach (the peer estimators run on BROAD slices) would count as untested."""
+    shared = REPO.parent / "shared"
+    if shared.is_dir():
+        (root / "shared").symlink_to(shared.resolve(), target_is_directory=True)
 
 
 def _configure(root: Path, target: Target, jobs: int) -> None:
@@ -128,7 +141,7 @@ def _configure(root: Path, target: Target, jobs: int) -> None:
 def _mutmut(root: Path, args: list[str], jobs: int, log: Path) -> int:
     cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs), *args]
     env = dict(os.environ, MAVLINK20="1")
-    env.pop("CI", None)  # real-data tests skip in the copy (no shared data beside it)
+    env.pop("CI", None)  # a real-data file missing from the shared folder skips, as outside CI
     with log.open("a", encoding="utf-8") as out:
         out.write(f"\n$ {' '.join(cmd[:6])} ... ({len(args)} names)\n")
         out.flush()
@@ -158,6 +171,7 @@ def run_target(target: Target, sample: int, seed: int, jobs: int, keep: bool) ->
     t0 = time.monotonic()
     try:
         _copy_repository(root)
+        _link_shared_data(root)
         _configure(root, target, jobs)
         # first run: generates the mutants and maps tests to functions, then stops at a name matching nothing
         _mutmut(root, ["no-such-mutant-*"], jobs, log)

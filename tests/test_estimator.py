@@ -772,3 +772,82 @@ def test_vqf_estimator_without_the_package_is_a_config_error(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_vqf)
     with pytest.raises(ConfigError, match=r"pip install 'mavgimbal\[vqf\]'"):
         make_estimator("vqf")
+
+
+# ---------------------------------------------------------------- the tilt filter's stages and limits
+
+
+G = GRAVITY_M_S2
+DT = 1.0 / 819.2
+
+
+def _feed(est, seconds, gyr=(0.0, 0.0, 0.0), acc=(0.0, 0.0, -G)):
+    for _ in range(int(round(seconds / DT))):
+        est.update(gyr, acc, DT)
+
+
+def test_the_first_sample_levels_the_estimate_and_is_used():
+    """A sensor pitched up 20°: the first sample sets the attitude and starts the start-up stage; it is
+    not an invalid sample (diagnostics count those for the operator)."""
+    for est in (TiltEstimator(), PaperEstimator(), KalmanEstimator()):
+        pitch = 20 * DEG
+        est.update((0.0, 0.0, 0.0), (G * math.sin(pitch), 0.0, -G * math.cos(pitch)), DT)
+        d = est.diagnostics()
+        assert est.pitch_rad == pytest.approx(pitch, abs=1e-6), est.KIND
+        assert d["samples"] == 1 and d["invalid_samples"] == 0, est.KIND
+    tilt = TiltEstimator()
+    tilt.update((0.0, 0.0, 0.0), (0.0, 0.0, -G), DT)
+    assert tilt.accepted and tilt.reason == "startup"
+
+
+def test_startup_is_reported_for_its_duration():
+    est = TiltEstimator({"startup_s": 1.0, "rest_detection": False})
+    _feed(est, 0.5)
+    assert est.diagnostics()["startup"] is True
+    _feed(est, 0.6)
+    assert est.diagnostics()["startup"] is False
+
+
+def test_an_accelerometer_sample_at_its_range_is_not_used():
+    """ADIS16350: ±10 g (data sheet Table 1); an axis at the range has clipped, so the vector's direction
+    is wrong: the sample is not used (`acc_range_m_s2`, 98 m/s²), one just inside it is."""
+    est = TiltEstimator()
+    _feed(est, 0.2)
+    est.update((0.0, 0.0, 0.0), (98.0, 0.0, -G), DT)
+    assert est.reason == "invalid_acc" and est.invalid_samples == 1
+    est.update((0.0, 0.0, 0.0), (97.0, 0.0, -G), DT)
+    assert est.reason == "startup" and est.invalid_samples == 1
+
+
+def test_a_push_right_after_the_first_rest_is_not_taken_for_gravity():
+    """Held still at power-up (the first rest levels once more, now with the gyro bias learnt), then
+    carried off with 3 m/s² horizontal for 0.6 s: the levelling ends with the rest, the gate rejects the
+    push. Level throughout; measured 0.78° at worst (a levelling that ran on over the push: 11.5°)."""
+    est = TiltEstimator()
+    bias = (0.5 * DEG, -0.3 * DEG, 0.2 * DEG)
+    t, worst = 0.0, 0.0
+    while t < 4.0:
+        t += DT
+        push = 3.0 if 1.3 <= t < 1.9 else 0.0
+        est.update(bias, (push, 0.0, -G), DT)
+        if t > 1.0:
+            worst = max(worst, abs(est.pitch_rad), abs(est.roll_rad))
+    assert worst < 1.5 * DEG, math.degrees(worst)
+
+
+def test_the_staged_start_up_runs_again_after_the_gyro_saturated():
+    """With a staged start-up (0.3 s growing to 3 s over 1.5 s): after each start-up stage, including the
+    one that a saturated gyro sample starts (the integral is wrong then), the gravity low-pass's time
+    constant starts short and grows linearly: 0.2 s into the ramp it is 0.3 + 2.7 · 0.2 / 1.5 s."""
+    est = TiltEstimator({"tau_acc_start_s": 0.3, "tau_acc_ramp_s": 1.5, "startup_s": 1.0,
+                         "rest_detection": False})
+    expected = 0.3 + 2.7 * 0.2 / 1.5
+    _feed(est, 1.2)
+    assert est.diagnostics()["tau_acc_s"] == pytest.approx(expected, abs=0.01)
+    _feed(est, 2.5)
+    assert est.diagnostics()["tau_acc_s"] == 3.0
+    est.update((0.0, 0.0, 6.0), (0.0, 0.0, -G), DT)  # 344°/s: beyond the ±300°/s range
+    est.update((0.0, 0.0, -6.0), (0.0, 0.0, -G), DT)
+    assert est.gyro_saturated_samples == 2
+    _feed(est, 1.2)
+    assert est.diagnostics()["tau_acc_s"] == pytest.approx(expected, abs=0.01)
