@@ -23,7 +23,7 @@ PLL far faster than the gimbal, so at the simulation's 819.2 Hz step a loop on a
 estimate would model the simulation, not the drive.
 
 Faults to inject (tests and `--fault` style experiments): `inject_encoder_error`,
-`inject_overcurrent`, `silent` (the line carries nothing either way), `garble` (a share of the
+`inject_overcurrent`, `inject_overspeed`, `silent` (the line carries nothing either way), `garble` (a share of the
 lines is corrupted, each way), `disconnect` / `reconnect` (the USB device goes away and comes back;
 the board keeps running, so its watchdog trips meanwhile).
 """
@@ -58,7 +58,11 @@ INPUT_MODE_PASSTHROUGH = 1  # Controller.InputMode: Inactive, Passthrough, ...
 AXIS_ERROR_INVALID_STATE = 1 << 0
 AXIS_ERROR_MOTOR_FAILED = 1 << 6
 AXIS_ERROR_ENCODER_FAILED = 1 << 8
+AXIS_ERROR_CONTROLLER_FAILED = 1 << 9
 AXIS_ERROR_WATCHDOG_TIMER_EXPIRED = 1 << 11
+# Controller.error: Overspeed (bit 0), InvalidInputMode, UnstableGain, InvalidMirrorAxis, InvalidLoadEncoder,
+# InvalidEstimate
+CONTROLLER_ERROR_OVERSPEED = 1 << 0
 MOTOR_ERROR_CURRENT_LIMIT_VIOLATION = 1 << 12  # Motor.error: CurrentLimitViolation {bit: 12}
 # Encoder.error: UnstableGain, CprPolepairsMismatch, NoResponse, UnsupportedEncoderMode, IllegalHallState,
 # IndexNotFoundYet, AbsSpiTimeout, AbsSpiComFail (bit 7)
@@ -295,6 +299,13 @@ class SimulatedOdrive:
         a = self.axes[axis]
         a.motor_error |= MOTOR_ERROR_CURRENT_LIMIT_VIOLATION
         a.fail(AXIS_ERROR_MOTOR_FAILED)
+
+    def inject_overspeed(self, axis: int) -> None:
+        """controller.cpp (0.5.x): |vel_estimate| beyond vel_limit × vel_limit_tolerance sets
+        ERROR_OVERSPEED; the axis then fails with ERROR_CONTROLLER_FAILED and idles."""
+        a = self.axes[axis]
+        a.controller_error |= CONTROLLER_ERROR_OVERSPEED
+        a.fail(AXIS_ERROR_CONTROLLER_FAILED)
 
     def disconnect(self) -> None:
         self.transport.close()

@@ -83,8 +83,9 @@ def test_the_firmware_numbers_are_the_same_in_the_backend_and_the_board():
     # odrive-interface.yaml (0.5.x) numbers enums and flag bits in the order listed: AxisState Undefined,
     # Idle (1), ..., ClosedLoopControl (8); MotorType Gimbal {value: 2}; ControlMode Voltage, Torque,
     # Velocity (2), Position; InputMode Inactive, Passthrough (1); Axis.error InvalidState bit 0,
-    # MotorFailed 6, EncoderFailed 8, WatchdogTimerExpired 11, HomingWithoutEndstop {bit: 17}, OverTemp 18;
-    # Motor.error CurrentLimitViolation {bit: 12}; Encoder.error AbsSpiComFail bit 7.
+    # MotorFailed 6, EncoderFailed 8, ControllerFailed 9, WatchdogTimerExpired 11, HomingWithoutEndstop
+    # {bit: 17}, OverTemp 18; Motor.error CurrentLimitViolation {bit: 12}; Encoder.error AbsSpiComFail bit 7;
+    # Controller.error Overspeed bit 0.
     from mavgimbal.motors import odrive as backend
     from sitl import odrive as board
     assert backend.AXIS_STATE_IDLE == board.IDLE == 1
@@ -98,6 +99,8 @@ def test_the_firmware_numbers_are_the_same_in_the_backend_and_the_board():
     assert AxisError.MOTOR_FAILED == board.AXIS_ERROR_MOTOR_FAILED == 0x40
     assert AxisError.ENCODER_FAILED == board.AXIS_ERROR_ENCODER_FAILED == 0x100
     assert AxisError.WATCHDOG_TIMER_EXPIRED == board.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED == 0x800
+    assert AxisError.CONTROLLER_FAILED == board.AXIS_ERROR_CONTROLLER_FAILED == 0x200
+    assert backend.ControllerError.OVERSPEED == board.CONTROLLER_ERROR_OVERSPEED == 0x1
     assert backend.MotorError.CURRENT_LIMIT_VIOLATION == board.MOTOR_ERROR_CURRENT_LIMIT_VIOLATION == 0x1000
     assert [e.value for e in backend.MotorError][:11] == [1 << b for b in range(11)]
     assert [e.value for e in backend.EncoderError] == [1 << b for b in range(9)]
@@ -565,3 +568,80 @@ def test_a_reply_timeout_of_exactly_two_command_periods_is_allowed():
     cfg = dict(config.default_config()["motors"]["odrive"], command_rate_hz=409.6)
     assert not any("reply_timeout_s" in p for p in config_problems(dict(cfg, reply_timeout_s=2.0 / 409.6)))
     assert any("reply_timeout_s" in p for p in config_problems(dict(cfg, reply_timeout_s=1.9 / 409.6)))
+
+
+# ---------------------------------------------------------------- what the operator is told
+
+
+def test_an_overspeed_in_closed_loop_is_a_motor_error_naming_the_controller():
+    """0.5.x controller.cpp: a joint turning beyond vel_limit × tolerance sets controller.error OVERSPEED and
+    the axis fails with CONTROLLER_FAILED: the backend idles both axes and says what the controller saw."""
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    rig.board.inject_overspeed(1)
+    rig.run(DRIVE, 0.5)
+    assert rig.out.phase is Phase.FAULT and rig.out.failure_flags() == GimbalDeviceError.MOTOR_ERROR
+    assert "axis1.error" in rig.out.reason and "controller.error" in rig.out.reason
+    assert "OVERSPEED" in rig.out.reason
+    assert rig.states() == [IDLE, IDLE]
+
+
+def test_two_driver_errors_at_once_are_both_reported():
+    """An encoder failing on the pitch axis while the yaw motor trips its current limit: both flags, both
+    axes named; neither error hides the other."""
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    rig.board.inject_encoder_error(0)
+    rig.board.inject_overcurrent(1)
+    rig.run(DRIVE, 0.5)
+    flags = rig.out.failure_flags()
+    assert rig.out.phase is Phase.FAULT
+    assert GimbalDeviceError.ENCODER_ERROR in flags and GimbalDeviceError.MOTOR_ERROR in flags
+    assert "axis0.error" in rig.out.reason and "axis1.error" in rig.out.reason
+
+
+def test_a_failed_read_of_the_line_is_comms_error_and_the_line_is_tried_again():
+    """The USB device reports an I/O error on a read (a CDC reset): the line is lost (COMMS_ERROR, the reason
+    says why), the loop carries on, and the line is opened again once reads work."""
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    working = rig.line.read
+
+    def broken() -> bytes:
+        raise OSError(5, "Input/output error")
+
+    rig.line.read = broken  # type: ignore[method-assign]
+    rig.run(DRIVE, 0.05)
+    assert rig.out.phase is Phase.LOST and GimbalDeviceError.COMMS_ERROR in rig.out.failure_flags()
+    assert rig.out.reason == "read failed: [Errno 5] Input/output error"
+    rig.line.read = working  # type: ignore[method-assign]
+    rig.run(DRIVE, 1.5)
+    assert rig.out.phase is Phase.RUNNING and rig.states() == [CLOSED_LOOP, CLOSED_LOOP]
+
+
+def test_a_stray_feedback_line_costs_one_desync():
+    """One feedback line more than a batch asks for (a reply left over on the line): the oldest is dropped,
+    counted once as a desync, and the batches go on."""
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    assert rig.out.counters["desync"] == 0
+    batches = rig.out.counters["batches"]
+    body = b"0.000000 0.000000"
+    rig.board.transport.write(body + b"*%d\r\n" % checksum(body))
+    rig.run(DRIVE, 0.5)
+    assert rig.out.counters["desync"] == 1
+    assert rig.out.counters["batches"] > batches + 150  # 409.6 per second
+    assert rig.out.phase is Phase.RUNNING
+
+
+def test_a_configuration_write_that_does_not_take_fails_the_start_naming_it():
+    """A board that acknowledges the watchdog timeout but keeps its old value: the start-up reads every
+    write back, so it stops there (SOFTWARE_ERROR) and says which write and what it read."""
+    rig = Rig()
+    props = rig.board._props
+    getter = props["axis0.config.watchdog_timeout"][0]
+    props["axis0.config.watchdog_timeout"] = (getter, lambda text: True)
+    rig.run(DRIVE, 1.0)
+    assert rig.out.phase is Phase.FAULT and rig.out.failure_flags() == GimbalDeviceError.SOFTWARE_ERROR
+    assert rig.out.reason == "wrote axis0.config.watchdog_timeout = 0.1, reads back '0.000000'"
+    assert rig.states() == [IDLE, IDLE]
