@@ -8,7 +8,9 @@ the app's cycles; its CPU time is measured apart (thread CPU time around each of
 each SPI transfer) and taken off, so what is printed is the app's own cost:
 
 * the app's CPU share of one core (target <= 10 %) and the world's, apart;
-* the control period (between cycles that read a fresh sample): median, p99 (target <= 1.5 ms), max;
+* the control period (between the wake-ups of cycles that read a fresh sample): median, p99 (target <= 1.5 ms),
+  max; and, apart, between those cycles' step starts, which the world's variable work in the same thread
+  shifts (on hardware nothing runs between the wake-up and the cycle);
 * how the waits ended: the sleep's lateness past its deadline, p50 / p99.
 
 `--busy N` starts N busy loops beside it (`sh -c 'while :; do :; done'`, stopped at the end), to measure
@@ -124,7 +126,9 @@ def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_r
     setup = service.apply_realtime({"realtime_priority": priority, "cpu_affinity": cpus, "gc_freeze": True})
 
     world = {"cpu_s": 0.0, "last_t": clock.now_s()}
-    fresh_t: list[float] = []
+    fresh_t: list[float] = []  # the cycle's start (its wake-up), for cycles that read a fresh sample
+    fresh_step_t: list[float] = []  # the same cycles' step start, after the world's work in this thread
+    cycle_start = [0.0]
     late: list[float] = []
     step = app.step
     sleep_until = clock.sleep_until
@@ -149,10 +153,12 @@ def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_r
             log_cpu[on] += time.thread_time() - c0 - (bus.cpu_s - w0)
             log_cycles[on] += 1
         if isinstance(result, ImuSample):
-            fresh_t.append(t)
+            fresh_t.append(cycle_start[0])
+            fresh_step_t.append(t)
         return result
 
     def world_step(now_s: float) -> None:
+        cycle_start[0] = time.monotonic()  # the wake-up: on hardware the cycle's work starts here
         t0 = time.thread_time()
         dt = now_s - world["last_t"]
         world["last_t"] = now_s
@@ -189,6 +195,7 @@ def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_r
     run_loop(app, clock, 1.0 / 819.2, lambda: clock.now_s() >= start + warm_s, before_cycle=world_step,
              data_ready=line)
     fresh_t.clear()
+    fresh_step_t.clear()
     late.clear()
     log_cpu[:] = [0.0, 0.0]
     log_cycles[:] = [0, 0]
@@ -203,6 +210,7 @@ def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_r
     ap_end.close()
     device_end.close()
     periods_ms = np.diff(np.array(fresh_t)) * 1e3
+    step_periods_ms = np.diff(np.array(fresh_step_t)) * 1e3
     world_s = world["cpu_s"] + bus.cpu_s
     late_us = np.array(late) * 1e6
     return {
@@ -215,6 +223,10 @@ def measure(duration_s: float, seed: int, priority: int, cpus: list[int], data_r
         "period_ms": {"median": round(float(np.median(periods_ms)), 4),
                       "p99": round(float(np.percentile(periods_ms, 99)), 4),
                       "max": round(float(periods_ms.max()), 3)},
+        # between the app's step starts, after the world's variable work in the same thread (a bench
+        # artifact: on hardware nothing runs between the wake-up and the cycle)
+        "step_period_ms": {"median": round(float(np.median(step_periods_ms)), 4),
+                           "p99": round(float(np.percentile(step_periods_ms, 99)), 4)},
         "wake": "data-ready edge (simulated DIO1)" if data_ready else "absolute-time sleep",
         "wake_late_us": {"p50": round(float(np.percentile(late_us, 50)), 1) if len(late_us) else None,
                          "p99": round(float(np.percentile(late_us, 99)), 1) if len(late_us) else None},
@@ -267,6 +279,9 @@ def main() -> int:
     print(f"control period: median {pm['median']:.4f} ms, p99 {p99:.4f} ms (target <= {TARGET_P99_MS} ms: "
           f"{'met' if p99 <= TARGET_P99_MS else 'NOT met'}), max {pm['max']:.3f} ms; fresh samples "
           f"{out['fresh_rate_hz']} Hz")
+    sp = out["step_period_ms"]
+    print(f"  (between step starts, after the simulated world's work in this thread: median {sp['median']:.4f} ms, "
+          f"p99 {sp['p99']:.4f} ms)")
     late = out["wake_late_us"]
     woke = (f"past the deadline p50 {late['p50']:.1f} µs, p99 {late['p99']:.1f} µs" if late["p50"] is not None
             else "on the edge")
