@@ -645,3 +645,30 @@ def test_a_configuration_write_that_does_not_take_fails_the_start_naming_it():
     assert rig.out.phase is Phase.FAULT and rig.out.failure_flags() == GimbalDeviceError.SOFTWARE_ERROR
     assert rig.out.reason == "wrote axis0.config.watchdog_timeout = 0.1, reads back '0.000000'"
     assert rig.states() == [IDLE, IDLE]
+
+
+def test_a_board_that_never_answers_is_comms_error_naming_the_first_request():
+    """The wrong serial device, or a board still booting: nothing comes back from the first request on.
+    The line is lost (COMMS_ERROR) with the request that went unanswered; the loop is not stopped."""
+    rig = Rig()
+    rig.board.silent = True
+    rig.run(DRIVE, 0.4)  # the first request waits 2 reply timeouts + 0.1 s (0.3 s); then a retry each 0.5 s
+    assert rig.out.phase is Phase.LOST and GimbalDeviceError.COMMS_ERROR in rig.out.failure_flags()
+    assert rig.out.reason == "no reply to 'r fw_version_major'"
+    rig.board.silent = False
+    rig.run(DRIVE, 1.5)
+    assert rig.out.phase is Phase.RUNNING
+
+
+def test_after_a_fault_the_encoders_are_read_at_the_command_rate():
+    """Latched in FAULT the axes idle, and the encoders are still read (the joint angles stay known) at
+    the configured 409.6 reads per second, one `f` line per axis: not on every control cycle."""
+    rig = Rig()
+    rig.run(DRIVE, 0.5)
+    rig.board.inject_overcurrent(1)
+    rig.run(DRIVE, 0.2)
+    assert rig.out.phase is Phase.FAULT
+    lines = rig.board.counters["lines"]
+    rig.run(DRIVE, 1.0)
+    assert rig.board.counters["lines"] - lines == pytest.approx(2 * 409.6, abs=6)
+    assert rig.out.joint_angles_rad() is not None

@@ -696,3 +696,61 @@ def test_the_ack_counter_counts_the_acks_on_the_wire(mode):
         sent += len(acks(p.handle(QGC.long(*params), 1.0, "gcs")))
     assert sent == 5
     assert p.counters["acks"] == sent
+
+
+@pytest.mark.parametrize("mode", MANAGER_MODES)
+def test_manual_control_downwards_is_a_share_of_the_lowest_pitch(mode):
+    """GIMBAL_MANAGER_SET_MANUAL_CONTROL pitch -1..1 (unitless, negative: down): -0.5 is half-way down to
+    the pitch minimum (-90°), -1 all the way."""
+    p = proto(mode)
+    for share, deg in ((-0.5, -45.0), (-1.0, -90.0)):
+        p.handle(QGC.wire(m.MAVLink_gimbal_manager_set_manual_control_message(1, 154, 12, 0, share, NAN, NAN,
+                                                                              NAN)), 1.0, "gcs")
+        assert p.setpoint.pitch_rad == pytest.approx(deg * D), share
+
+
+def test_the_gimbal_starts_neutral_looking_forward_and_level():
+    p = GimbalProtocol(mode=ProtocolMode.STANDALONE, own_system=1, own_component=154)
+    sp = p.setpoint
+    assert sp.mode is SetpointMode.NEUTRAL and (sp.pitch_rad, sp.yaw_rad) == (0.0, 0.0)
+
+
+def test_limits_that_cannot_be_are_refused_naming_the_stabilizer_keys():
+    """The protocol advertises the stabilizer's mechanical limits: a minimum not below its maximum is a
+    config error naming the stabilizer's key (where the user set it)."""
+    from mavgimbal.schema import ConfigError
+
+    with pytest.raises(ConfigError) as err:
+        GimbalProtocol(mode=ProtocolMode.STANDALONE, own_system=1, own_component=154, pitch_min_deg=0.0,
+                       pitch_max_deg=0.0)
+    assert err.value.problems[0].startswith("stabilizer.pitch_min_deg: must be below pitch_max_deg")
+
+
+@pytest.mark.parametrize("mode", MANAGER_MODES)
+def test_a_new_status_rate_set_by_parameter_applies_at_once(mode):
+    """PARAM_SET of the status rate (apply_config): the attitude status goes out at the new rate from
+    then on, 20 Hz = every 50 ms; the manager status keeps its own 5 Hz."""
+    p = proto(mode)
+    p.apply_config({"status_rate_hz": 20.0})
+    times, manager = [], []
+    for i in range(1000):
+        t = 1.0 + i * 0.001
+        for o in p.tick(t, gimbal_state(t_s=t)):
+            if o.msg.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+                times.append(t)
+            elif o.msg.get_type() == "GIMBAL_MANAGER_STATUS":
+                manager.append(t)
+    per = [b - a for a, b in zip(times, times[1:], strict=False)]
+    assert len(per) >= 18 and all(abs(x - 0.05) < 0.002 for x in per), per
+    assert 4 <= len(manager) <= 6
+
+
+@pytest.mark.parametrize("mode", MANAGER_MODES)
+def test_commands_for_others_and_unknown_ones_are_counted_once(mode):
+    """Diagnostics: a command addressed to another component is not ours (counted, not answered); one we
+    do not implement is answered UNSUPPORTED and counted as such."""
+    p = proto(mode)
+    assert p.handle(QGC.long(1000, -10, 0, NAN, NAN, 12, 0, 0, target_component=100), 1.0, "gcs") == []
+    assert p.counters["not_for_us"] == 1
+    assert result(p.handle(QGC.long(31999), 1.0, "gcs")) == m.MAV_RESULT_UNSUPPORTED
+    assert p.counters["unsupported"] == 1
