@@ -439,3 +439,76 @@ def test_stats_report_the_autopilot_clock_skew():
     skew = v.stats()["clock_skew"]
     assert skew["286"] == pytest.approx(1 / 1.05 - 1, abs=1e-3)
     assert skew["attitude"] == 0.0
+
+
+def test_component_ids_0_to_6_are_refused_7_is_the_first_allowed():
+    """Our component id: 154 (MAV_COMP_ID_GIMBAL) by default; 0 is broadcast and 1-6 are taken by the
+    autopilot's own components, so 7 is the lowest one may configure."""
+    assert Identity(0, 7).component_id == 7
+    for bad in (0, 1, 6, 256):
+        with pytest.raises(ValueError):
+            Identity(0, bad)
+
+
+def test_a_configured_system_id_is_not_the_fallback():
+    """Link stats report `system_id_fallback` (sysid 1 taken because no autopilot spoke): a configured id
+    or a fresh unknown one is not that, until `fall_back` says so."""
+    assert Identity(5).fallback is False and Identity(0).fallback is False
+    ident = Identity(0)
+    ident.fall_back()
+    assert ident.fallback is True and ident.system_id == 1
+    assert ident.learn(3) and ident.fallback is False
+
+
+def test_286_carries_the_body_rates_of_the_attitude_message():
+    """286 has no x/y rates: those of ATTITUDE (ArduPilot sends both) go with it as the carrier's rates
+    while they are fresh."""
+    v = _pinned()
+    v.admit(AP.wire(m.MAVLink_attitude_message(1000, 0.0, 0.0, 0.3, 0.05, -0.02, 0.1)), "autopilot", 1.0)
+    v.admit(AP.wire(m.MAVLink_autopilot_state_for_gimbal_device_message(
+        0, 0, 1_010_000, list(euler_to_quat(0, 0, 0.3)), 0, NAN, NAN, NAN, 0, 0.1, 0, 0, 0.0)), "autopilot", 1.01)
+    cs = v.state(1.02).attitude
+    assert cs.source == "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE"
+    assert cs.rate_body_rad_s == pytest.approx((0.05, -0.02, 0.1), abs=1e-6)
+
+
+def test_the_vehicle_position_is_read_in_degrees_and_metres():
+    """GLOBAL_POSITION_INT: lat/lon in 1e-7 degrees, alt and relative_alt in mm (common.xml)."""
+    v = _pinned()
+    v.admit(AP.wire(m.MAVLink_global_position_int_message(0, 473_977_000, 85_455_000, 500_000, 20_000,
+                                                          0, 0, 0, 0)), "autopilot", 1.0)
+    pos = v.state(1.0).position
+    assert (pos.lat_deg, pos.lon_deg) == pytest.approx((47.3977, 8.5455), abs=1e-9)
+    assert (pos.alt_m, pos.relative_alt_m) == pytest.approx((500.0, 20.0), abs=1e-9)
+
+
+def test_the_reasons_for_refusing_and_for_arrival_time_are_logged(caplog):
+    caplog.set_level("INFO", logger="mavgimbal.vehicle")
+    v = Vehicle({}, Identity(0))
+    assert not v.admit(AP.wire(m.MAVLink_attitude_message(1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)), "autopilot", 0.5)
+    assert "ATTITUDE from 1/1 refused: no autopilot HEARTBEAT heard yet" in caplog.text
+    v.admit(AP.heartbeat(), "autopilot", 1.0)
+    v.admit(AP.wire(m.MAVLink_autopilot_state_for_gimbal_device_message(
+        0, 0, 0, list(euler_to_quat(0, 0, 0.3)), 0, NAN, NAN, NAN, 0, NAN, 0, 0, 0.0)), "autopilot", 1.1)
+    assert ("AUTOPILOT_STATE_FOR_GIMBAL_DEVICE carries no usable boot time (0.000000 s): its arrival time is "
+            "used") in caplog.text
+
+
+def test_requests_go_2_s_after_the_heartbeat_and_every_5_s_and_are_counted():
+    v = _pinned()  # HEARTBEAT at 1.0 s
+    assert v.tick(2.9) == []
+    assert len(v.tick(3.0)) == 2  # 286 and ATTITUDE, 2 s after the HEARTBEAT
+    for t in (4.0, 6.0):
+        v.admit(AP.heartbeat(), "autopilot", t)  # the autopilot is there, its attitude streams are not
+    assert v.tick(7.9) == []
+    assert len(v.tick(8.0)) == 2  # 5 s later, still absent
+    assert v.counters["autopilot_state_requests"] == 2 and v.counters["attitude_requests"] == 2
+
+
+def test_a_new_autopilot_lost_time_set_by_parameter_applies_at_once():
+    v = _pinned()
+    v.apply_config({"autopilot_lost_s": 2.0})
+    v.tick(2.9)
+    assert v.autopilot == (1, 1)
+    v.tick(3.1)  # 2.1 s without a HEARTBEAT
+    assert v.autopilot is None
