@@ -91,6 +91,12 @@ EQUIVALENT: dict[str, str] = {
     "mavgimbal.setpoints.xǁ_Axisǁ__init____mutmut_2":
         "angle_rad = 1.0 before the first update: the first update resets it to the measured camera attitude "
         "before it is used, and nothing reads the references before an update",
+    "mavgimbal.setpoints.xǁSetpointShaperǁreset__mutmut_4":
+        "stabilize = None in reset(): only the first update calls reset(), and its mode switch then sets "
+        "stabilize from the mode and restarts the references from the same measurements reset() used",
+    "mavgimbal.stabilizer.xǁStabilizerǁ__init____mutmut_18":
+        "_cmd = None before the first sample: update() returns the stored command only between control "
+        "cycles, and the first sample is always a control cycle that assigns it",
     "mavgimbal.estimation.common.xǁEstimatorBaseǁupdate_batch__mutmut_33":
         "np.array(..., dtype=None) instead of float: every estimator's quaternion holds floats, so numpy "
         "infers float64 all the same (an empty batch too)",

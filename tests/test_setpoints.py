@@ -100,6 +100,10 @@ def test_zero_rate_with_angle_means_no_speed_limit():
     r.run(angle(pitch=D(-60.0), pitch_rate=0.0), 2.0)
     assert max(abs(row[2]) for row in r.log) == pytest.approx(P.pitch_max_rate_rad_s)
     assert r.s.pitch_rad == pytest.approx(D(-60.0))
+    r = Run()
+    r.run(angle(yaw=D(80.0), yaw_rate=0.0), 2.0)
+    assert max(abs(row[4]) for row in r.log) == pytest.approx(P.yaw_max_rate_rad_s)
+    assert r.s.yaw_rad == pytest.approx(D(80.0))
 
 
 @pytest.mark.parametrize("pitch_deg, clamped_deg, flag", [(-120.0, -90.0, True), (45.0, 30.0, True),
@@ -587,6 +591,25 @@ def test_the_status_before_the_first_imu_sample_is_in_the_vehicle_frame():
     st = Stabilizer()
     state = st.state(0.0, GimbalSetpoint(), None, None, GimbalDeviceError.NONE)
     assert state.yaw_frame is YawFrame.VEHICLE
+    assert state.details["rates_expired"] is False and state.details["yaw_earth_unavailable"] is False
     out = GimbalProtocol(mode=ProtocolMode.STANDALONE, own_system=1, own_component=154).tick(0.0, state)
     status = [o.msg for o in out if o.msg.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
     assert len(status) == 1 and status[0].flags & 32  # GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+
+
+def test_new_limits_set_by_parameter_apply_from_the_next_cycle():
+    """PARAM_SET of the stabilizer's pitch limit (apply_config with the section): a camera at 20° above the
+    horizon is brought down to the new 10° maximum at the slew limits, reported at the limit meanwhile."""
+    r = Run()
+    r.run(angle(pitch=D(20.0), yaw=0.0), 1.0)
+    assert r.s.pitch_rad == pytest.approx(D(20.0)) and not r.s.at_pitch_limit
+    cfg = schema.defaults(CONFIG)
+    cfg["pitch_max_deg"] = 10.0
+    r.s.apply_config(cfg, "stabilizer")
+    r.run(angle(pitch=D(20.0), yaw=0.0), DT)
+    assert r.s.at_pitch_limit and r.s.pitch_rate_rad_s < 0.0
+    r.run(angle(pitch=D(20.0), yaw=0.0), 1.0)
+    assert r.s.pitch_rad == pytest.approx(D(10.0), abs=1e-6) and r.s.at_pitch_limit
+    with pytest.raises(schema.ConfigError) as err:
+        r.s.apply_config({**cfg, "pitch_min_deg": 0.0, "pitch_max_deg": 0.0}, "stabilizer")
+    assert err.value.problems[0].startswith("stabilizer.pitch_min_deg: must be below pitch_max_deg")

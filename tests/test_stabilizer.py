@@ -503,6 +503,8 @@ def test_the_neutral_position_may_sit_on_a_limit_but_not_beyond():
     assert _check(neutral_yaw_deg=170.0) == [
         "stabilizer.neutral_yaw_deg: 170 is outside the yaw limits (allowed: -160 .. 160)"]
     assert _check(neutral_yaw_deg=170.0, yaw_continuous=True) == []
+    problems = _check(pitch_min_deg=0.0, pitch_max_deg=0.0, neutral_pitch_deg=0.0)
+    assert problems and problems[0].startswith("stabilizer.pitch_min_deg: must be below pitch_max_deg")
 
 
 def test_a_bad_lever_arm_is_refused_naming_the_key_and_what_is_allowed():
@@ -521,7 +523,7 @@ def test_the_state_before_the_first_sample_is_a_centred_gimbal_without_faults():
     s = st.state(0.0, GimbalSetpoint(), None, None, GimbalDeviceError.NONE)
     assert (s.frame_pitch_rad, s.frame_yaw_rad) == (0.0, 0.0)
     assert s.failure_flags == GimbalDeviceError.NONE and s.yaw_frame is YawFrame.VEHICLE
-    assert s.details["retracted"] is False
+    assert s.details["retracted"] is False and s.details["rates_expired"] is False
 
 
 def test_a_limit_flag_adds_to_the_faults_it_is_reported_with():
