@@ -280,10 +280,12 @@ def test_starts_up_into_closed_loop_and_reads_joint_angles_from_the_encoders():
 def test_off_idles_the_axes_and_drive_enters_closed_loop_again():
     rig = Rig()
     rig.run(DRIVE, 0.5)
+    assert rig.out.driving() is True
     rig.run(MotorCommand(MotorState.OFF), 0.3)
     assert rig.states() == [IDLE, IDLE] and rig.out.failure_flags() == GimbalDeviceError.NONE  # watchdog fed
+    assert rig.out.driving() is False  # a bool: the onboard log records it as one
     rig.run(MotorCommand(MotorState.HOLD), 0.3)
-    assert rig.states() == [CLOSED_LOOP, CLOSED_LOOP]
+    assert rig.states() == [CLOSED_LOOP, CLOSED_LOOP] and rig.out.driving() is True
     before = rig.plant.pitch_rad
     rig.run(MotorCommand(MotorState.HOLD), 0.5)
     assert rig.plant.pitch_rad == pytest.approx(before, abs=math.radians(0.2))  # held
@@ -672,3 +674,17 @@ def test_after_a_fault_the_encoders_are_read_at_the_command_rate():
     rig.run(DRIVE, 1.0)
     assert rig.board.counters["lines"] - lines == pytest.approx(2 * 409.6, abs=6)
     assert rig.out.joint_angles_rad() is not None
+
+
+def test_an_axis_that_does_not_enter_closed_loop_fails_the_start_in_time():
+    """A board that takes the closed-loop request but leaves the axis idle, with no error: after
+    startup_timeout_s the start fails (MOTOR_ERROR) naming the axis and the state it stayed in."""
+    from dataclasses import replace
+
+    rig = Rig(replace(OdriveParams(), startup_timeout_s=0.2))
+    props = rig.board._props
+    props["axis1.requested_state"] = (props["axis1.requested_state"][0], lambda text: True)
+    rig.run(DRIVE, 1.0)
+    assert rig.out.phase is Phase.FAULT and rig.out.failure_flags() == GimbalDeviceError.MOTOR_ERROR
+    assert rig.out.reason.startswith("axis1 did not enter CLOSED_LOOP_CONTROL (current_state 1;")
+    assert rig.states() == [IDLE, IDLE]

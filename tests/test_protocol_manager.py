@@ -747,10 +747,14 @@ def test_a_new_status_rate_set_by_parameter_applies_at_once(mode):
 
 @pytest.mark.parametrize("mode", MANAGER_MODES)
 def test_commands_for_others_and_unknown_ones_are_counted_once(mode):
-    """Diagnostics: a command addressed to another component is not ours (counted, not answered); one we
-    do not implement is answered UNSUPPORTED and counted as such."""
+    """Diagnostics: a command or a streamed setpoint addressed to another component is not ours (counted,
+    not answered, not applied); a command we do not implement is answered UNSUPPORTED and counted."""
     p = proto(mode)
     assert p.handle(QGC.long(1000, -10, 0, NAN, NAN, 12, 0, 0, target_component=100), 1.0, "gcs") == []
     assert p.counters["not_for_us"] == 1
     assert result(p.handle(QGC.long(31999), 1.0, "gcs")) == m.MAV_RESULT_UNSUPPORTED
     assert p.counters["unsupported"] == 1
+    before = p.setpoint
+    p.handle(QGC.wire(m.MAVLink_gimbal_manager_set_pitchyaw_message(1, 100, 12, 0, -0.5, 0.0, NAN, NAN)), 1.0,
+             "gcs")  # a stream for another gimbal manager (component 100)
+    assert p.setpoint is before and p.counters["not_for_us"] == 2
