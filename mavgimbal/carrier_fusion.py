@@ -9,8 +9,9 @@ The stabilizer's second step (`mavgimbal.stabilizer`, module doc), as named part
   away from the rotation centre: α×r + ω×(ω×r) (rigid-body kinematics).
 * `autopilot_vertical` — the autopilot's down axis in carrier axes, turned forward over the message's
   age by the mean rate since it.
-* `VerticalBlend` — the accelerometer with a share of its reading replaced by the autopilot's vertical,
-  only while the two agree.
+* `VerticalBlend` — the accelerometer with a share of its reading replaced by the autopilot's vertical
+  while the two agree; while they disagree, no accelerometer reading at all (the carrier's own linear
+  acceleration, which neither source's vertical shows the same way), for at most `DISAGREE_MAX_S`.
 
 Plain floats and `math`: these run once per IMU sample (819.2 Hz), where numpy's per-call overhead on
 3-vectors would cost more than the arithmetic.
@@ -32,6 +33,11 @@ BLEND_TAU_S = 0.04
 BLEND_AGREE_M_S2 = 0.05 * GRAVITY_M_S2
 _BLEND_K = SAMPLE_PERIOD_S / BLEND_TAU_S  # the low-pass gain per sample
 _BLEND_AGREE2_M2_S4 = BLEND_AGREE_M_S2 * BLEND_AGREE_M_S2  # (compared with a squared norm)
+# A disagreement that lasts longer than this is no longer taken for the carrier's acceleration: a
+# multirotor holds an acceleration for seconds (a 3 m/s² dash to 15 m/s lasts 5 s), a steady turn for
+# tens of seconds, while an autopilot attitude or joint zero that is off by more than 3° stays off; the
+# accelerometer then goes to the estimator whole again (its gate and time constants decide)
+DISAGREE_MAX_S = 60.0
 _DOWN_M_S2 = -GRAVITY_M_S2  # specific force of a level sensor at rest, along its z axis
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 
@@ -170,22 +176,33 @@ def autopilot_vertical(carrier: CarrierExtrapolator) -> Vec3:
 
 class VerticalBlend:
     """The accelerometer with `weight` of its reading replaced by the autopilot's vertical (as the
-    specific force an accelerometer at rest reads, −g along the down axis), only while the accelerometer
-    low-passed over `BLEND_TAU_S` is within `BLEND_AGREE_M_S2` of it.
+    specific force an accelerometer at rest reads, −g along the down axis), while the accelerometer
+    low-passed over `BLEND_TAU_S` is within `BLEND_AGREE_M_S2` of it; while it is not, no reading.
 
     The two verticals have independent errors (the IMU's noise and turn-on bias — ADIS16350: 1.85
     mg/sqrt(Hz), 0.7 mg in-run, and 1 mg tilts the vertical by 0.057° — against the autopilot's attitude
     error), so their blend is closer to the truth than either; the gyro still carries everything fast.
-    A reading off by more than the carrier's accelerations worth rejecting goes to the estimator whole,
-    so that its gate sees the whole deviation, not a blend that hides part of it.
+
+    Where they disagree by more, the accelerometer reads the carrier's linear acceleration on top of
+    gravity (f = a − g): a multirotor tilts to accelerate, and 0.05 g of horizontal acceleration tilts the
+    apparent vertical by 2.9° while its magnitude changes by 0.1 % only, so no magnitude gate can reject
+    it, and an estimator that fused it would hold the camera square to the apparent vertical (measured on
+    a real flight's manoeuvres: 10° of line-of-sight error). The autopilot's attitude comes from a filter
+    that knows the vehicle's acceleration (its GNSS velocity), so it is the one to believe: the reading is
+    withheld (`None`) and the gyro carries the attitude until the two agree again. A disagreement that
+    lasts beyond `DISAGREE_MAX_S` is taken for an error of the autopilot's attitude or of the joint zero,
+    and the accelerometer is passed on whole.
     """
 
     def __init__(self) -> None:
         self.low_passed_m_s2: Vec3 = (0.0, 0.0, _DOWN_M_S2)
+        self.disagree_s = 0.0  # how long the two have disagreed (0 while they agree)
+        self.withheld_samples = 0
 
-    def blend(self, accel_m_s2: Vec3, down: Vec3, weight: float) -> Vec3:
+    def blend(self, accel_m_s2: Vec3, down: Vec3, weight: float) -> Vec3 | None:
         """One sample, with `down` the autopilot's down axis in the accelerometer's axes: the low-pass
-        updated; the blended reading where the two agree, else `accel_m_s2`."""
+        updated; the blended reading where the two agree, None while they disagree (up to
+        `DISAGREE_MAX_S`), `accel_m_s2` after that."""
         k = _BLEND_K
         ax, ay, az = accel_m_s2
         g = _DOWN_M_S2
@@ -197,10 +214,16 @@ class VerticalBlend:
         self.low_passed_m_s2 = (lx, ly, lz)
         dx, dy, dz = lx - fx, ly - fy, lz - fz
         if dx * dx + dy * dy + dz * dz < _BLEND_AGREE2_M2_S4:
+            self.disagree_s = 0.0
             return (ax + weight * (fx - ax), ay + weight * (fy - ay), az + weight * (fz - az))
-        return accel_m_s2
+        self.disagree_s += SAMPLE_PERIOD_S
+        if self.disagree_s > DISAGREE_MAX_S:
+            return accel_m_s2
+        self.withheld_samples += 1
+        return None
 
     def bypass(self, accel_m_s2: Vec3) -> None:
         """A sample with no vertical to blend: the low-pass restarts from it (no stale history when the
-        blend resumes)."""
+        blend resumes), and so does the disagreement's duration."""
         self.low_passed_m_s2 = accel_m_s2
+        self.disagree_s = 0.0

@@ -20,7 +20,11 @@ One `update` per IMU sample (819.2 Hz):
    condition, and while the joint angles are measured (encoders), the autopilot's vertical carried
    through the joints replaces `vehicle_tilt_weight` of the accelerometer's reading: the two verticals
    have independent errors (the IMU's accelerometer noise and turn-on bias, the autopilot's
-   attitude error), so their blend is closer to the truth than either.
+   attitude error), so their blend is closer to the truth than either. Where they disagree by more
+   than 0.05 g, the carrier is accelerating (a multirotor tilts to accelerate: the apparent vertical
+   tilts with it, its magnitude hardly changes) and the estimator gets no accelerometer reading for
+   that sample (`estimation.NO_ACCELEROMETER`): the gyro carries the attitude until they agree again
+   (`carrier_fusion.VerticalBlend`).
 3. **Joint angles** θh, θp from the motor backend where it knows them (encoders, servo positions),
    otherwise estimated: θp from the camera's pitch and the carrier's attitude, θh by integrating the
    commanded heading-joint rate.
@@ -70,7 +74,7 @@ from mavgimbal.carrier_fusion import (
     autopilot_vertical,
     lever_arm_acceleration,
 )
-from mavgimbal.estimation import AttitudeEstimator
+from mavgimbal.estimation import NO_ACCELEROMETER, AttitudeEstimator
 from mavgimbal.kinematics import (
     JointTrig,
     carrier_to_pitch_frame,
@@ -460,7 +464,9 @@ class Stabilizer:
             lever_removed = True
         w = self._vehicle_tilt_weight
         if w > 0.0 and joints_measured:
-            accel_m_s2 = self._blend.blend(accel_m_s2, carrier_to_pitch_frame(autopilot_vertical(cn), trig), w)
+            blended = self._blend.blend(accel_m_s2, carrier_to_pitch_frame(autopilot_vertical(cn), trig), w)
+            # None: the carrier accelerates (the two verticals disagree), the gyro alone carries this sample
+            accel_m_s2 = NO_ACCELEROMETER if blended is None else blended
         else:
             self._blend.bypass(accel_m_s2)
         return accel_m_s2, lever_removed

@@ -11,7 +11,9 @@ import pytest
 from mavgimbal import kinematics
 from mavgimbal.carrier_fusion import (
     BLEND_AGREE_M_S2,
+    DISAGREE_MAX_S,
     EXTRAPOLATE_S,
+    SAMPLE_PERIOD_S,
     CarrierExtrapolator,
     VerticalBlend,
     autopilot_vertical,
@@ -122,12 +124,31 @@ def test_vertical_blend_only_where_the_accelerometer_agrees():
     acc = (0.01, -0.02, -GRAVITY_M_S2 + 0.03)
     out = blend.blend(acc, down_level, 0.5)
     assert out == pytest.approx(tuple(a + 0.5 * (f - a) for a, f in zip(acc, at_rest, strict=True)))
-    # an accelerometer 0.1 g off the vertical, long enough for the 40 ms low-pass: passed on whole
+    # the reading of a carrier that accelerates forward at 0.1 g (f = a - g, in a level frame: its
+    # apparent vertical tilted by atan(0.1) = 5.7°, its magnitude 0.5 % above 1 g), once the 40 ms
+    # low-pass has seen it: withheld, the estimator gets no reading
     off = (0.1 * GRAVITY_M_S2, 0.0, -GRAVITY_M_S2)
-    for _ in range(400):
-        out = blend.blend(off, down_level, 0.5)
-    assert out == off
+    outs = [blend.blend(off, down_level, 0.5) for _ in range(400)]
+    assert outs[0] is not None  # (the first sample, not yet through the low-pass, still agrees)
+    assert outs[-100:] == [None] * 100
     assert math.dist(blend.low_passed_m_s2, at_rest) > BLEND_AGREE_M_S2
+    assert blend.withheld_samples > 300
+    # agreeing again: blended again at once, and the disagreement's clock restarts
+    for _ in range(200):
+        out = blend.blend(acc, down_level, 0.5)
+    assert out is not None and blend.disagree_s == 0.0
     # without a vertical to blend, the low-pass restarts from the reading: agreement at once
+    blend.blend(off, down_level, 0.5)
     blend.bypass(acc)
     assert blend.blend(acc, down_level, 0.5) != acc
+
+
+def test_a_disagreement_that_outlasts_any_acceleration_passes_the_accelerometer_on_whole():
+    """An autopilot whose vertical stays 5.7° off the accelerometer's (a wrong attitude, a wrong joint
+    zero) is believed for `DISAGREE_MAX_S`; after that the accelerometer goes to the estimator whole."""
+    blend = VerticalBlend()
+    off = (0.1 * GRAVITY_M_S2, 0.0, -GRAVITY_M_S2)
+    n = int(DISAGREE_MAX_S / SAMPLE_PERIOD_S)
+    outs = [blend.blend(off, (0.0, 0.0, 1.0), 0.5) for _ in range(n + 50)]
+    assert outs[n - 50] is None
+    assert outs[-1] == off

@@ -772,3 +772,24 @@ def test_vqf_estimator_without_the_package_is_a_config_error(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_vqf)
     with pytest.raises(ConfigError, match=r"pip install 'mavgimbal\[vqf\]'"):
         make_estimator("vqf")
+
+
+@pytest.mark.parametrize("kind", sorted(ESTIMATORS))
+def test_without_an_accelerometer_reading_every_estimator_integrates_the_gyro(kind):
+    """`NO_ACCELEROMETER` (the stabilizer's "the carrier accelerates: do not fuse this reading"): the
+    gyro alone carries the attitude. Levelled at rest for 2 s, then turned at 10 °/s in pitch for 2 s with
+    no accelerometer reading: 20° of pitch, the accelerometer's unchanged level notwithstanding."""
+    if kind == "vqf":
+        pytest.importorskip("vqf")
+    from mavgimbal.estimation import NO_ACCELEROMETER
+
+    est = make_estimator(kind)
+    dt = 1.0 / 819.2
+    level = (0.0, 0.0, -GRAVITY_M_S2)
+    for _ in range(int(2.0 / dt)):
+        est.update((0.0, 0.0, 0.0), level, dt)
+    assert abs(math.degrees(est.pitch_rad)) < 0.1
+    rate = math.radians(10.0)
+    for _ in range(int(2.0 / dt)):
+        est.update((0.0, rate, 0.0), NO_ACCELEROMETER, dt)
+    assert math.degrees(est.pitch_rad) == pytest.approx(20.0, abs=0.2)

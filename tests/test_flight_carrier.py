@@ -8,6 +8,7 @@ import contextlib
 import io
 import json
 import math
+import os
 import shutil
 import struct
 from pathlib import Path
@@ -61,6 +62,29 @@ def test_every_shared_flight_runs_with_a_readable_and_a_json_summary(path: Path,
         assert math.isfinite(summary["los_error_deg"][axis]["rms"])
         assert summary["los_error_deg"][axis]["max"] < 10.0  # stabilized, not thrown about
     assert summary["carrier"]["reported"]["reports"] > 0
+
+
+ARDUPILOT_FLIGHT = SHARED / "flights" / "ardupilot_sitl_copter_vibration.BIN"
+FLIGHT_SEED = int(os.environ.get("MAVGIMBAL_TEST_SEED", "0"))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not ARDUPILOT_FLIGHT.exists(), reason="the shared ArduPilot flight is absent")
+def test_a_flights_manoeuvres_do_not_tilt_the_camera_with_the_apparent_vertical() -> None:
+    """The ArduPilot flight, whole (take-off, manoeuvres pitching the vehicle 10° RMS, landing), with the
+    default configuration: a multirotor tilts to accelerate, so its accelerometer's apparent vertical
+    tilts with it while its magnitude hardly changes. An estimator that fused it held the camera square
+    to the apparent vertical: 3.96° RMS, 10.9° at worst on seed 0. Withheld where the autopilot's
+    vertical disagrees, measured over seeds 1-10: LOS pitch RMS 0.43-0.70°, max at most 2.70°."""
+    summary = Simulation(SimOptions(scenario="sway", duration_s=read_flight_log(ARDUPILOT_FLIGHT).length_s,
+                                    seed=FLIGHT_SEED, carrier=FlightCarrier(read_flight_log(ARDUPILOT_FLIGHT))))
+    try:
+        s = summary.run()
+    finally:
+        summary.close()
+    pitch = s["los_error_deg"]["pitch"]
+    assert pitch["rms"] < 1.4, pitch  # 2x the worst over seeds 1-10
+    assert pitch["max"] < 5.4, pitch
 
 
 # ---------------------------------------------------------------------------------------------- the motion

@@ -28,6 +28,7 @@ from typing import Any
 
 from mavgimbal.estimation import gimbal, gyro, kalman, mahony, paper, tilt, vqf_filter
 from mavgimbal.estimation.common import (
+    NO_ACCELEROMETER,
     AttitudeEstimator,
     BatchResult,
     EstimatorBase,
@@ -45,9 +46,10 @@ from mavgimbal.estimation.tilt import TiltEstimator
 from mavgimbal.estimation.vqf_filter import VqfEstimator
 from mavgimbal.schema import Section
 
-__all__ = ["CONFIG", "DEFAULT", "ESTIMATORS", "PEERS", "AttitudeEstimator", "BatchResult", "EstimatorBase",
-           "EstimatorState", "GimbalEstimator", "GyroEstimator", "KalmanEstimator", "MahonyEstimator", "PaperEstimator",
-           "TiltEstimator", "VqfEstimator", "make_estimator", "quat_to_pitch_roll", "quats_to_pitch_roll", "run_batch"]
+__all__ = ["CONFIG", "DEFAULT", "ESTIMATORS", "NO_ACCELEROMETER", "PEERS", "AttitudeEstimator", "BatchResult",
+           "EstimatorBase", "EstimatorState", "GimbalEstimator", "GyroEstimator", "KalmanEstimator", "MahonyEstimator",
+           "PaperEstimator", "TiltEstimator", "VqfEstimator", "make_estimator", "quat_to_pitch_roll",
+           "quats_to_pitch_roll", "run_batch"]
 
 ESTIMATORS: dict[str, type[EstimatorBase]] = {
     "gyro": GyroEstimator,

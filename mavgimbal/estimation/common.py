@@ -130,6 +130,12 @@ def batch_inputs(gyr: np.ndarray, acc: np.ndarray,
     return gyr_l, acc_l, dts
 
 
+#: The accelerometer argument of a sample whose accelerometer must not be fused (it carries motion the
+#: caller knows of but cannot remove): every estimator integrates the gyro and skips its correction, as for
+#: any reading that is not finite.
+NO_ACCELEROMETER: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+
+
 class EstimatorBase:
     """Batch form and state save/restore shared by all estimators.
 

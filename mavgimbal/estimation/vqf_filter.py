@@ -147,22 +147,28 @@ class VqfEstimator(EstimatorBase):
         gyr = finite3(gyr_rad_s)
         acc = finite3(acc_m_s2)
         dt = clean_dt(dt_s)
-        if gyr is None or acc is None or dt == 0.0 or acc == (0.0, 0.0, 0.0):
+        if acc == (0.0, 0.0, 0.0):
+            acc = None
+        if gyr is None or dt == 0.0 or (acc is None and self.vqf is None):
             self.invalid_samples += 1
             return
         if dt > self._dt_max:
             dt = self._dt_max
             self.gaps += 1
-        if self.vqf is None and not self._start(acc, dt):
+        if self.vqf is None and not self._start(acc, dt):  # type: ignore[arg-type]
             self.invalid_samples += 1
             return
         self.rate_rad_s = gyr
         s = self.s
         scale = dt / self.period_s
         g = self._rotate(s, gyr)
-        a = self._rotate(s, acc)
         np = self._np
-        self.vqf.update(np.array((g[0] * scale, g[1] * scale, g[2] * scale)), np.array(a))
+        gyr_step = np.array((g[0] * scale, g[1] * scale, g[2] * scale))
+        if acc is None:  # no usable accelerometer (not finite, or withheld): the gyro step alone
+            self.invalid_samples += 1
+            self.vqf.updateGyr(gyr_step)
+        else:
+            self.vqf.update(gyr_step, np.array(self._rotate(s, acc)))
         qv = self.vqf.getQuat6D()
         # start frame -> z-up earth is qv; IMU -> NED = (0, 1, 0, 0) ⊗ qv ⊗ s
         w, x, y, z = _qmul((float(qv[0]), float(qv[1]), float(qv[2]), float(qv[3])), s)
