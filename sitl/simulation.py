@@ -864,7 +864,7 @@ class Simulation:
                       "los_error_pitch_deg": self.last_error_deg[0], "los_error_heading_deg": self.last_error_deg[1]},
             "cycles": self.app.cycles,
             "motors": self._motors_summary(),
-            "vibration": self.vibration.describe() if self.vibration is not None else None,
+            "vibration": self.vibration.describe(sim_s) if self.vibration is not None else None,
             "imu_faults": dict(self.app.imu_faults),
             "imu_retries": self.app.imu_retries,
             "links": {name: link.stats() for name, link in self.app.links.items()},

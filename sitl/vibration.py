@@ -312,14 +312,17 @@ class MountVibration:
         return _new_carrier_truth((truth.t_s, roll + dx, pitch + dy, yaw + dz, (p + wx, q + wy, r + wz),
                                    (pd + qx, qd + qy, rd + qz), (e[0] + n[0], e[1] + n[1], e[2] + n[2])))
 
-    def describe(self) -> dict[str, Any]:
-        """The configured excitation and what the damper passes of it, for the run's summary."""
+    def describe(self, duration_s: float = 0.0) -> dict[str, Any]:
+        """The configured excitation and what the damper passes of it, for the summary of a run of
+        `duration_s`: at the rotor rate's median over the run (a flight's rotors idle on the ground at
+        its start and end, so its start would say nothing of its flight)."""
         spec = self.spec
-        rpm = self.rotor.rpm_at(0.0)
+        n = max(1, int(duration_s / 0.1))
+        rpm = float(np.median([self.rotor.rpm_at(duration_s * k / n) for k in range(n + 1)]))
         frame_a, frame_r = spec.frame_amplitudes()
         mount_a, mount_r = spec.mount_rms(rpm)
         return {"rotor_rate": "configured" if self._constant else "follows the carrier",
-                "rotor_rpm": rpm,  # at the start
+                "rotor_rpm": rpm,  # the median over the run
                 "lines_hz": [round(f, 3) for f in spec.line_frequencies_hz(rpm)],
                 "frame_accel_rms_g": list(spec.accel_rms_g), "frame_rate_rms_dps": list(spec.rate_rms_dps),
                 "mount_accel_rms_g": [round(float(v), 6) for v in mount_a],

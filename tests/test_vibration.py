@@ -323,5 +323,7 @@ def test_a_simulation_takes_the_rotor_rate_a_carrier_log_gives():
     summary = sim.run()
     sim.close()
     v = summary["vibration"]
-    assert v["rotor_rate"] == "follows the carrier" and v["rotor_rpm"] == 3000.0 and v["lines_hz"][0] == 50.0
+    # described at the rotor rate's median over the run: 4500 rev/min, lines from 75 Hz
+    assert v["rotor_rate"] == "follows the carrier" and v["rotor_rpm"] == pytest.approx(4500.0, abs=30.0)
+    assert v["lines_hz"][0] == pytest.approx(75.0, abs=0.5)
     assert sim.vibration is not None and sim.vibration._rotor_angle(1.0)[1] == pytest.approx(6000.0)

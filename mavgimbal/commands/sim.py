@@ -133,7 +133,7 @@ def _vibration_line(v: dict[str, Any] | None) -> str:
     if v is None:
         return "mount vibration: off"
     rotor = (f"rotor {v['rotor_rpm']:g} rev/min" if v["rotor_rate"] == "configured"
-             else f"rotor rate following the carrier (at the start {v['rotor_rpm']:g} rev/min)")
+             else f"rotor rate following the carrier (median over the run {v['rotor_rpm']:.0f} rev/min)")
     return (f"mount vibration: {rotor}, lines "
             + ", ".join(f"{f:g}" for f in v["lines_hz"]) + " Hz; after the damper "
             + "/".join(f"{a:.3f}" for a in v["mount_accel_rms_g"]) + " g, "
