@@ -561,3 +561,32 @@ def test_a_parked_gimbal_stays_unpowered_when_its_joints_sag():
         cmd = st.update(sample(k * DT), retract, None, sagged)
         assert cmd.state is MotorState.OFF
     assert st.state(3.5, retract, None, sagged, GimbalDeviceError.NONE).details["retracted"] is True
+
+
+def test_the_motors_switch_off_only_once_the_camera_is_parked():
+    """Retract: while the pitch joint still moves towards its parking angle the motors drive (switched
+    off mid-way the camera would fall the rest of the way); off once both joints are there, at rest."""
+    st = Stabilizer()
+    retract = GimbalSetpoint(SetpointMode.RETRACT)
+    p = StabilizerParams()
+    joints = (D(10.0), D(20.0))
+    for k in range(int(3.0 / DT)):
+        cmd = st.update(sample(k * DT), retract, None, joints)
+        sh = st.shaper
+        if abs(sh.pitch_rad - D(p.retract_pitch_deg)) > D(0.5):
+            assert cmd.state is MotorState.DRIVE, k
+        joints = (sh.pitch_rad, sh.yaw_rad)
+    assert cmd.state is MotorState.OFF
+
+
+def test_without_encoders_or_autopilot_the_pitch_joint_is_the_cameras_pitch():
+    """A servo gimbal (no joint encoders) with the autopilot silent: the carrier is taken as level, so the
+    pitch joint is the camera's pitch over the horizon; the loop runs and reports it."""
+    st = Stabilizer()
+    acc = tilted_accel(0.0, D(-20.0))
+    for k in range(int(1.5 / DT)):
+        cmd = st.update(sample(k * DT, acc=acc), HOLD, None, None)
+    assert cmd.state is MotorState.DRIVE
+    s = st.state(1.5, HOLD, None, None, GimbalDeviceError.NONE)
+    assert s.pitch_rad == pytest.approx(D(-20.0), abs=D(0.5))
+    assert s.frame_pitch_rad == pytest.approx(s.pitch_rad, abs=1e-9)
