@@ -20,6 +20,7 @@ import time
 
 import pytest
 
+from tests.conftest import RECOMMENDED_SERVICE_YAML
 from tests.mavpeer import Peer, UdpPeer, m
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
@@ -65,11 +66,14 @@ def flood(dest: tuple[str, int], rate_hz: int, seconds: float, stop: threading.E
         sent.append(n)
 
 
-def test_garbage_flood_does_not_stop_stabilization_or_the_status_stream():
+def test_garbage_flood_does_not_stop_stabilization_or_the_status_stream(tmp_path):
     gcs = UdpPeer(255, 190)
     env = dict(os.environ, PYTHONPATH=ROOT)
+    cfg = tmp_path / "rt.yaml"
+    cfg.write_text(RECOMMENDED_SERVICE_YAML)  # (the README's service settings: on time on a loaded machine)
     proc = subprocess.Popen([sys.executable, "-m", "mavgimbal", "-q", "sim", "--realtime", "--duration", "9",
-                             "--json", "--pitch", "-20", "--yaw", "10", "--gcs", f"udpout:127.0.0.1:{gcs.port}"],
+                             "--config", str(cfg), "--json", "--pitch", "-20", "--yaw", "10",
+                             "--gcs", f"udpout:127.0.0.1:{gcs.port}"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stop = threading.Event()
     sent: list[int] = []

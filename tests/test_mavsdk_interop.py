@@ -19,11 +19,12 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 
 import pytest
 
-from tests.conftest import stop_process
+from tests.conftest import RECOMMENDED_SERVICE_YAML, stop_process
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -39,9 +40,13 @@ class Session:
     def __init__(self) -> None:
         self.port = free_udp_port()
         env = dict(os.environ, PYTHONPATH=ROOT)
+        # the README's service settings, which keep the real-time loop on time on a loaded machine
+        fd, self.cfg = tempfile.mkstemp(suffix=".yaml")
+        with os.fdopen(fd, "w") as f:
+            f.write(RECOMMENDED_SERVICE_YAML)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "mavgimbal", "-q", "sim", "--realtime", "--duration", "120",
-             "--gcs", f"udpout:127.0.0.1:{self.port}"], env=env, stdout=subprocess.DEVNULL,
+             "--config", self.cfg, "--gcs", f"udpout:127.0.0.1:{self.port}"], env=env, stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL)
         # connect once the gimbal is up and sending (as a user starting MAVSDK next to a running gimbal)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
@@ -77,6 +82,7 @@ class Session:
             self.sdk.destroy()
         finally:
             stop_process(self.proc, 5)
+            os.unlink(self.cfg)
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from mavgimbal import service
-from tests.conftest import cli_env, free_udp_port, run_cli, stop_process
+from tests.conftest import RECOMMENDED_SERVICE_YAML, cli_env, free_udp_port, run_cli, stop_process
 
 SO_TIMESTAMP = getattr(socket, "SO_TIMESTAMP", 29)  # Linux asm-generic/socket.h; not every Python names it
 
@@ -79,8 +79,10 @@ def test_watchdog_pings_at_half_the_interval() -> None:
 def test_realtime_sim_tells_systemd_ready_then_feeds_the_watchdog(tmp_path: Path) -> None:
     sock, path = _notify_socket(tmp_path)
     env = dict(cli_env(), NOTIFY_SOCKET=path, WATCHDOG_USEC="400000")
+    cfg = tmp_path / "rt.yaml"
+    cfg.write_text(RECOMMENDED_SERVICE_YAML)  # (the README's service settings: on time on a loaded machine)
     proc = subprocess.Popen([sys.executable, "-m", "mavgimbal", "sim", "--realtime", "--json", "--duration", "3",
-                             "--gcs", f"udpout:127.0.0.1:{free_udp_port()}"], env=env,
+                             "--config", str(cfg), "--gcs", f"udpout:127.0.0.1:{free_udp_port()}"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # the kernel's arrival time of each datagram (SO_TIMESTAMP), not when this process got round to it
     sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMP, 1)
