@@ -186,12 +186,12 @@ class VerticalBlend:
     Where they disagree by more, the accelerometer reads the carrier's linear acceleration on top of
     gravity (f = a − g): a multirotor tilts to accelerate, and 0.05 g of horizontal acceleration tilts the
     apparent vertical by 2.9° while its magnitude changes by 0.1 % only, so no magnitude gate can reject
-    it, and an estimator that fused it would hold the camera square to the apparent vertical (measured on
-    a real flight's manoeuvres: 10° of line-of-sight error). The autopilot's attitude comes from a filter
-    that knows the vehicle's acceleration (its GNSS velocity), so it is the one to believe: the reading is
-    withheld (`None`) and the gyro carries the attitude until the two agree again. A disagreement that
-    lasts beyond `DISAGREE_MAX_S` is taken for an error of the autopilot's attitude or of the joint zero,
-    and the accelerometer is passed on whole.
+    it, and an estimator that fused it would hold the camera square to the apparent vertical (measured in
+    the manoeuvres of a recorded ArduPilot flight: 10° of line-of-sight error). The autopilot's attitude
+    comes from a filter that knows the vehicle's acceleration (its GNSS velocity), so it is the one to
+    believe: the reading is withheld (`None`) and the gyro carries the attitude until the two agree again.
+    A disagreement that lasts beyond `DISAGREE_MAX_S` is taken for an error of the autopilot's attitude or
+    of the joint zero, and the accelerometer is passed on whole.
     """
 
     def __init__(self) -> None:
