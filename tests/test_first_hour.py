@@ -123,17 +123,19 @@ def test_autopilot_that_never_speaks_is_not_a_success() -> None:
 
 @pytest.mark.network
 @pytest.mark.slow
-def test_realtime_summary_scores_the_target_a_ground_station_commanded() -> None:
+def test_realtime_summary_scores_the_target_a_ground_station_commanded(tmp_path) -> None:
     import json
     import subprocess
     import sys
     import time
 
-    from tests.conftest import cli_env, free_udp_port, stop_process
+    from tests.conftest import RECOMMENDED_SERVICE_YAML, cli_env, free_udp_port, stop_process
 
     port = free_udp_port()
+    cfg = tmp_path / "rt.yaml"
+    cfg.write_text(RECOMMENDED_SERVICE_YAML)  # (the README's service settings: on time on a loaded machine)
     sim = subprocess.Popen([sys.executable, "-m", "mavgimbal", "sim", "--realtime", "--json", "--duration", "12",
-                            "--scenario", "still", "--gcs", f"udpout:127.0.0.1:{port}"],
+                            "--config", str(cfg), "--scenario", "still", "--gcs", f"udpout:127.0.0.1:{port}"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env())
     try:
         time.sleep(1.0)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import subprocess
 import sys
 import time
@@ -124,15 +125,21 @@ def test_point_watch_says_when_the_status_is_stale_and_exits_3_after_the_timeout
     port = free_udp_port()
     cfg = tmp_path / "rt.yaml"
     cfg.write_text(RECOMMENDED_SERVICE_YAML)
-    sim = subprocess.Popen([sys.executable, "-m", "mavgimbal", "-q", "sim", "--realtime", "--duration", "8",
+    sim = subprocess.Popen([sys.executable, "-m", "mavgimbal", "-q", "sim", "--realtime", "--duration", "10",
                             "--scenario", "still", "--config", str(cfg), "--gcs", f"udpout:127.0.0.1:{port}"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=cli_env())
     try:
+        # the watch starts once the gimbal sends (as a user watching a running gimbal): on a loaded machine
+        # (load 6, four busy loops) the simulation took longer to start than the watch's 2 s discovery
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", port))
+            probe.settimeout(30.0)
+            probe.recvfrom(65535)
         watch = subprocess.Popen([sys.executable, "-m", "mavgimbal", "point", "--connect", f"udpin:127.0.0.1:{port}",
                                   "--watch", "--timeout", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                  text=True, env=cli_env())
         try:
-            out, err = watch.communicate(timeout=120)  # the sim stops after 8 s; the watch 2 s later
+            out, err = watch.communicate(timeout=120)  # the sim stops after 10 s; the watch 2 s later
         finally:
             stop_process(watch)
     finally:
