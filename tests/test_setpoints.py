@@ -613,3 +613,19 @@ def test_new_limits_set_by_parameter_apply_from_the_next_cycle():
     with pytest.raises(schema.ConfigError) as err:
         r.s.apply_config({**cfg, "pitch_min_deg": 0.0, "pitch_max_deg": 0.0}, "stabilizer")
     assert err.value.problems[0].startswith("stabilizer.pitch_min_deg: must be below pitch_max_deg")
+
+
+def test_the_references_acceleration_is_their_rate_change_per_second():
+    """What the onboard log records as the reference's acceleration (`ref_*_accel_rad_s2`): the rate's
+    change over the cycle divided by its length; a slew from rest starts at the configured limit
+    (360 °/s², 2 % of it per cycle at 819.2 Hz), and at the top speed it is zero."""
+    r = Run()
+    r.run(angle(pitch=D(-60.0), yaw=D(60.0)), 5 * DT)
+    for axis, limit in ((r.s.pitch_ref, P.pitch_max_accel_rad_s2), (r.s.yaw_ref, P.yaw_max_accel_rad_s2)):
+        assert abs(axis.accel_rad_s2) == pytest.approx(limit, rel=1e-9)
+    (_, _, pr0, _, yr0), (_, _, pr1, _, yr1) = r.log[-2], r.log[-1]
+    assert r.s.pitch_ref.accel_rad_s2 == pytest.approx((pr1 - pr0) / DT, rel=1e-9)
+    assert r.s.yaw_ref.accel_rad_s2 == pytest.approx((yr1 - yr0) / DT, rel=1e-9)
+    r.run(angle(pitch=D(-60.0), yaw=D(60.0)), 0.3)  # at 90 °/s, the limit, by now
+    assert abs(r.s.pitch_rate_rad_s) == pytest.approx(P.pitch_max_rate_rad_s, rel=1e-9)
+    assert r.s.pitch_ref.accel_rad_s2 == pytest.approx(0.0, abs=1e-9)
