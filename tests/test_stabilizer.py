@@ -590,3 +590,24 @@ def test_without_encoders_or_autopilot_the_pitch_joint_is_the_cameras_pitch():
     s = st.state(1.5, HOLD, None, None, GimbalDeviceError.NONE)
     assert s.pitch_rad == pytest.approx(D(-20.0), abs=D(0.5))
     assert s.frame_pitch_rad == pytest.approx(s.pitch_rad, abs=1e-9)
+
+
+def test_new_parameters_of_the_running_estimator_take_effect_at_once_and_keep_its_attitude():
+    """`estimator.<kind>` set at run time (a PARAM_SET, or a config reload): the running estimator is
+    rebuilt from them and resumes where it was; another kind's parameters wait for a restart that
+    selects it, and leave the running one as it is."""
+    st = Stabilizer()
+    t = 0.0
+    tilted = (0.0, 0.0, 0.0), (-GRAVITY_M_S2 * math.sin(0.1), 0.0, -GRAVITY_M_S2 * math.cos(0.1))
+    for _ in range(2000):
+        t += SAMPLE_PERIOD_S
+        st.update(ImuSample(t, tilted[0], tilted[1], 25.0, 5.0), HOLD, None, (0.0, 0.0))
+    before = st.attitude
+    q = before.quaternion
+    section = dict(config.default_config()["estimator"][st.p.estimator], tau_acc_s=4.0)
+    st.apply_estimator_config(st.p.estimator, section)
+    assert st.attitude is not before and st.attitude.params["tau_acc_s"] == 4.0
+    assert st.attitude.quaternion == pytest.approx(q, abs=1e-12)  # its state carried over
+    running = st.attitude
+    st.apply_estimator_config("mahony", dict(config.default_config()["estimator"]["mahony"]))
+    assert st.attitude is running and st.attitude.KIND == st.p.estimator
