@@ -593,7 +593,7 @@ def test_without_encoders_or_autopilot_the_pitch_joint_is_the_cameras_pitch():
 
 
 def test_new_parameters_of_the_running_estimator_take_effect_at_once_and_keep_its_attitude():
-    """`estimator.<kind>` set at run time (a PARAM_SET, or a config reload): the running estimator is
+    """`estimator.<kind>` set at run time (a PARAM_SET through the parameter service): the running estimator is
     rebuilt from them and resumes where it was; another kind's parameters wait for a restart that
     selects it, and leave the running one as it is."""
     st = Stabilizer()
