@@ -199,10 +199,10 @@ class VerticalBlend:
         self.disagree_s = 0.0  # how long the two have disagreed (0 while they agree)
         self.withheld_samples = 0
 
-    def blend(self, accel_m_s2: Vec3, down: Vec3, weight: float) -> Vec3 | None:
-        """One sample, with `down` the autopilot's down axis in the accelerometer's axes: the low-pass
-        updated; the blended reading where the two agree, None while they disagree (up to
-        `DISAGREE_MAX_S`), `accel_m_s2` after that."""
+    def blend(self, accel_m_s2: Vec3, down: Vec3, weight: float, dt_s: float = SAMPLE_PERIOD_S) -> Vec3 | None:
+        """One sample, `dt_s` after the last, with `down` the autopilot's down axis in the accelerometer's
+        axes: the low-pass updated; the blended reading where the two agree, None while they disagree (up
+        to `DISAGREE_MAX_S`, counted in the samples' own time), `accel_m_s2` after that."""
         k = _BLEND_K
         ax, ay, az = accel_m_s2
         g = _DOWN_M_S2
@@ -216,7 +216,7 @@ class VerticalBlend:
         if dx * dx + dy * dy + dz * dz < _BLEND_AGREE2_M2_S4:
             self.disagree_s = 0.0
             return (ax + weight * (fx - ax), ay + weight * (fy - ay), az + weight * (fz - az))
-        self.disagree_s += SAMPLE_PERIOD_S
+        self.disagree_s += dt_s
         if self.disagree_s > DISAGREE_MAX_S:
             return accel_m_s2
         self.withheld_samples += 1

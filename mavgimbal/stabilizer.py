@@ -408,7 +408,7 @@ class Stabilizer:
         trig = joint_trig(jp0, jy0)
 
         # estimator, on the accelerometer corrected by what the carrier's data explains
-        acc, lever_removed = self._corrected_accelerometer(sample.accel_m_s2, cn, trig, joints_rad is not None)
+        acc, lever_removed = self._corrected_accelerometer(sample.accel_m_s2, cn, trig, joints_rad is not None, dt)
         est = self.attitude
         if self._lever is not None and not lever_removed:
             est.motion_uncompensated()  # no recent carrier rates: the lever arm's acceleration stays in `acc`
@@ -445,7 +445,7 @@ class Stabilizer:
         return self._cmd
 
     def _corrected_accelerometer(self, accel_m_s2: Vec3, cn: CarrierExtrapolator | None, trig: JointTrig,
-                                 joints_measured: bool) -> tuple[Vec3, bool]:
+                                 joints_measured: bool, dt_s: float) -> tuple[Vec3, bool]:
         """Step 2: the accelerometer as the estimator gets it, and whether the lever arm's acceleration was
         removed from it. Both corrections need the carrier's rates *now* (`CarrierExtrapolator.recent`): the lever
         arm's α×r + ω×(ω×r), and the blend with the autopilot's vertical, which also needs measured joint
@@ -464,7 +464,7 @@ class Stabilizer:
             lever_removed = True
         w = self._vehicle_tilt_weight
         if w > 0.0 and joints_measured:
-            blended = self._blend.blend(accel_m_s2, carrier_to_pitch_frame(autopilot_vertical(cn), trig), w)
+            blended = self._blend.blend(accel_m_s2, carrier_to_pitch_frame(autopilot_vertical(cn), trig), w, dt_s)
             # None: the carrier accelerates (the two verticals disagree), the gyro alone carries this sample
             accel_m_s2 = NO_ACCELEROMETER if blended is None else blended
         else:

@@ -152,3 +152,8 @@ def test_a_disagreement_that_outlasts_any_acceleration_passes_the_accelerometer_
     outs = [blend.blend(off, (0.0, 0.0, 1.0), 0.5) for _ in range(n + 50)]
     assert outs[n - 50] is None
     assert outs[-1] == off
+    # counted in the samples' own time: at a quarter of the rate (SMPL_PRD 0x07, 204.8 SPS) a quarter
+    # of the samples
+    slow = VerticalBlend()
+    outs = [slow.blend(off, (0.0, 0.0, 1.0), 0.5, 4 * SAMPLE_PERIOD_S) for _ in range(n // 4 + 50)]
+    assert outs[n // 4 - 50] is None and outs[-1] == off
